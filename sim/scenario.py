@@ -1,0 +1,242 @@
+"""Scenario files (scenes/*.toml): validated, frozen configuration of one simulated experiment.
+
+Every field carries its unit in its name. Unknown keys, wrong types and out-of-range values are rejected with a
+one-line error that names the file, the key and what is allowed (`ScenarioError`). The schema is documented,
+with units, in scenes/README.md.
+"""
+
+from __future__ import annotations
+
+import enum
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
+DEFAULT_SCENE = SCENES_DIR / "default.toml"
+
+
+class ScenarioError(ValueError):
+    """A scenario file is missing, unreadable or invalid. The message is one line naming the file and the key."""
+
+
+class Season(str, enum.Enum):
+    SUMMER = "summer"
+    AUTUMN = "autumn"
+    WINTER = "winter"
+
+
+class TimeOfDay(str, enum.Enum):
+    DAY = "day"
+    NIGHT = "night"
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, use_enum_values=False)
+
+
+Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
+
+
+class GeoConfig(_Model):
+    origin_lat_deg: float = Field(38.6, ge=-80.0, le=84.0)  # UTM is defined between 80 S and 84 N
+    origin_lon_deg: float = Field(105.9, ge=-180.0, le=180.0)
+    epsg: int = Field(32648, ge=32601, le=32760)  # a WGS84 UTM zone: 326zz (north) or 327zz (south)
+
+    @model_validator(mode="after")
+    def _zone_matches(self) -> GeoConfig:
+        if not (32601 <= self.epsg <= 32660 or 32701 <= self.epsg <= 32760):
+            raise ValueError(f"epsg {self.epsg} is not a WGS84 UTM zone (32601-32660 north, 32701-32760 south)")
+        zone = int((self.origin_lon_deg + 180.0) // 6.0) % 60 + 1
+        if self.epsg % 100 not in (zone - 1, zone, zone + 1) and not (zone == 60 and self.epsg % 100 == 1):
+            raise ValueError(
+                f"epsg {self.epsg} is UTM zone {self.epsg % 100}, but longitude {self.origin_lon_deg} lies in zone "
+                f"{zone}: use epsg {32600 + zone if self.origin_lat_deg >= 0 else 32700 + zone}"
+            )
+        return self
+
+
+class TerrainConfig(_Model):
+    relief_m: float = Field(40.0, ge=0.0, le=500.0)  # peak-to-trough height of the large-scale hills
+    hill_wavelength_m: float = Field(350.0, gt=20.0, le=5000.0)  # dominant horizontal scale of the hills
+    roughness_m: float = Field(0.08, ge=0.0, le=1.0)  # std of small-scale ground bumps (0.5-5 m wavelengths)
+    grid_m_per_px: float = Field(0.5, gt=0.05, le=4.0)  # resolution of the height grid
+
+
+class TrailsConfig(_Model):
+    route_length_m: float = Field(1000.0, ge=50.0, le=50000.0)  # length of the planned route
+    curvature: Fraction = 0.5  # 0 = straight lines only, 1 = winding
+    straight_fraction: Fraction = 0.35  # share of the route on long straights (the longitudinal hard case)
+    straight_length_m: float = Field(250.0, ge=20.0, le=2000.0)  # typical length of one straight
+    junctions: int = Field(6, ge=0, le=500)  # side trails branching off the route
+    parallel_trails: int = Field(2, ge=0, le=100)  # distractor trails running beside the route
+    trail_width_m: float = Field(3.2, gt=1.0, le=12.0)
+    side_trail_width_m: float = Field(2.4, gt=1.0, le=12.0)
+
+
+class VegetationConfig(_Model):
+    forest_fraction: Fraction = 0.25  # share of the area covered by forest patches
+    tree_density_per_ha: float = Field(220.0, ge=0.0, le=2000.0)  # inside forest patches
+    scattered_trees_per_ha: float = Field(4.0, ge=0.0, le=500.0)  # outside forest patches
+    bush_density_per_ha: float = Field(30.0, ge=0.0, le=3000.0)
+    rock_density_per_ha: float = Field(6.0, ge=0.0, le=1000.0)
+    water_fraction: Fraction = 0.02
+
+
+class SatelliteConfig(_Model):
+    capture_season: Season = Season.SUMMER
+    m_per_px: float = Field(0.2, gt=0.05, le=2.0)
+    margin_m: float = Field(120.0, ge=50.0, le=2000.0)  # map extent beyond the route's bounding box
+    geotiff_path: str | None = None  # a real orthophoto instead of the procedural one (needs the geotiff extra)
+
+
+class DriveConfig(_Model):
+    season: Season = Season.SUMMER
+    time_of_day: TimeOfDay = TimeOfDay.DAY
+    speed_m_s: float = Field(5.0, gt=0.2, le=25.0)
+    max_duration_s: float | None = Field(None, gt=0.0)  # stop early (None: drive the whole route)
+
+
+class LidarConfig(_Model):
+    beams: int = Field(128, ge=4, le=256)
+    azimuth_steps: int = Field(1024, ge=64, le=4096)
+    rate_hz: float = Field(10.0, gt=1.0, le=40.0)
+    max_range_m: float = Field(100.0, gt=5.0, le=300.0)
+    min_range_m: float = Field(1.0, ge=0.0, le=10.0)
+    vertical_fov_deg: tuple[float, float] = (-22.5, 22.5)  # Ouster OS1-128 datasheet: 45 deg
+    range_noise_std_m: float = Field(0.03, ge=0.0, le=1.0)  # OS1-128 datasheet precision: 1-3 cm
+    dropout: Fraction = 0.02  # fraction of returns lost
+    mount_height_m: float = Field(1.9, gt=0.3, le=4.0)  # above the base frame origin
+
+
+class CameraConfig(_Model):
+    width_px: int = Field(640, ge=32, le=4096)
+    height_px: int = Field(400, ge=32, le=4096)
+    hfov_deg: float = Field(100.0, gt=10.0, lt=170.0)
+    rate_hz: float = Field(10.0, gt=0.5, le=60.0)
+    mount_height_m: float = Field(1.7, gt=0.3, le=4.0)
+    pitch_down_deg: float = Field(15.0, ge=-30.0, le=80.0)
+    yaw_offsets_deg: tuple[float, float, float] = (0.0, 110.0, -110.0)  # front, left, right
+    headlight_range_m: float = Field(35.0, gt=1.0, le=200.0)
+
+
+class ImuConfig(_Model):
+    # Defaults from the Xsens MTi-630 datasheet (gyro 0.007 deg/s/sqrt(Hz), accel 60 ug/sqrt(Hz)) with
+    # bias instabilities 8 deg/h and 10 ug, modelled as random walks.
+    rate_hz: float = Field(200.0, ge=10.0, le=2000.0)
+    gyro_noise_density_rad_s_sqrt_hz: float = Field(1.2e-4, ge=0.0)
+    gyro_bias_random_walk_rad_s2_sqrt_hz: float = Field(2.0e-5, ge=0.0)
+    accel_noise_density_m_s2_sqrt_hz: float = Field(6.0e-4, ge=0.0)
+    accel_bias_random_walk_m_s3_sqrt_hz: float = Field(1.0e-4, ge=0.0)
+    gyro_bias_initial_std_rad_s: float = Field(5.0e-4, ge=0.0)
+    accel_bias_initial_std_m_s2: float = Field(2.0e-2, ge=0.0)
+
+
+class GnssConfig(_Model):
+    # Dual-antenna RTK GNSS/INS (e.g. NovAtel PwrPak7D): ~2 cm horizontal, ~0.1 deg heading at 2 m baseline.
+    rate_hz: float = Field(10.0, gt=0.1, le=100.0)
+    horizontal_std_m: float = Field(0.02, ge=0.0, le=50.0)
+    heading_std_deg: float = Field(0.1, ge=0.0, le=45.0)
+
+
+class Outage(_Model):
+    start_s: float = Field(ge=0.0)
+    end_s: float = Field(gt=0.0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Outage:
+        if self.end_s <= self.start_s:
+            raise ValueError(f"end_s ({self.end_s}) must be greater than start_s ({self.start_s})")
+        return self
+
+
+class SensorsConfig(_Model):
+    lidar: LidarConfig = LidarConfig()
+    camera: CameraConfig = CameraConfig()
+    imu: ImuConfig = ImuConfig()
+    gnss: GnssConfig = GnssConfig()
+    gnss_outages: tuple[Outage, ...] = ()  # GNSS unavailable in [start_s, end_s)
+    cameras_enabled: bool = True  # False: LiDAR/IMU/GNSS only (fast odometry benchmarks)
+
+
+class InitConfig(_Model):
+    """How wrong the localizer's initial pose is (the paper samples particles within 5 m and +-1 deg)."""
+
+    position_error_m: float = Field(3.0, ge=0.0, le=500.0)
+    yaw_error_deg: float = Field(1.0, ge=0.0, le=180.0)
+
+
+class Scenario(_Model):
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
+    seed: int = Field(0, ge=0, le=2**32 - 1)
+    description: str = ""
+    geo: GeoConfig = GeoConfig()
+    terrain: TerrainConfig = TerrainConfig()
+    trails: TrailsConfig = TrailsConfig()
+    vegetation: VegetationConfig = VegetationConfig()
+    satellite: SatelliteConfig = SatelliteConfig()
+    drive: DriveConfig = DriveConfig()
+    sensors: SensorsConfig = SensorsConfig()
+    init: InitConfig = InitConfig()
+
+    def with_overrides(self, **dotted: Any) -> Scenario:
+        """A copy with dotted keys replaced, validated: with_overrides(**{"drive.season": "winter"})."""
+        data = self.model_dump(mode="json")
+        for key, value in dotted.items():
+            node = data
+            *parents, leaf = key.split(".")
+            for p in parents:
+                if p not in node or not isinstance(node[p], dict):
+                    raise ScenarioError(f"override {key!r}: no section {p!r} in the scenario")
+                node = node[p]
+            if leaf not in node:
+                raise ScenarioError(f"override {key!r}: unknown key {leaf!r}; allowed: {sorted(node)}")
+            node[leaf] = value.value if isinstance(value, enum.Enum) else value
+        return validate_scenario(data, source=f"{self.name} (overrides)")
+
+
+def _format_error(source: str, err: ValidationError) -> str:
+    e = err.errors()[0]
+    key = ".".join(str(p) for p in e["loc"]) or "(top level)"
+    kind = e["type"]
+    if kind == "extra_forbidden":
+        msg = "unknown key; check its spelling against scenes/README.md"
+    else:
+        msg = e["msg"]
+        ctx = e.get("ctx") or {}
+        if "expected" in ctx:
+            msg += f" (allowed: {ctx['expected']})"
+    more = f" (+{len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
+    return f"{source}: {key}: {msg}{more}"
+
+
+def validate_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(_format_error(source, err)) from None
+
+
+def resolve_scene_path(scene: str | Path | None) -> Path:
+    """A path, or a bare scene name looked up in scenes/ ("smoke" -> scenes/smoke.toml)."""
+    if scene is None:
+        return DEFAULT_SCENE
+    p = Path(scene)
+    if not p.exists() and p.suffix == "" and (SCENES_DIR / f"{p.name}.toml").exists():
+        return SCENES_DIR / f"{p.name}.toml"
+    return p
+
+
+def load_scenario(scene: str | Path | None = None) -> Scenario:
+    """Read and validate a scenario file. Raises ScenarioError with a one-line message."""
+    path = resolve_scene_path(scene)
+    if not path.is_file():
+        known = ", ".join(sorted(p.stem for p in SCENES_DIR.glob("*.toml")))
+        raise ScenarioError(f"{path}: no such scenario file (packaged scenes: {known})")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"{path}: not valid TOML: {err}") from None
+    return validate_scenario(data, source=str(path))
