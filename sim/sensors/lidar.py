@@ -1,0 +1,543 @@
+"""Rolling 360-degree spinning LiDAR: numba ray casting against the World's terrain and objects.
+
+Geometry (defaults: Ouster OS1-128, datasheet rev 7 / firmware 2.x "OS1 Mid-Range High-Resolution Imaging Lidar":
+128 channels spread uniformly over a 45 deg vertical field of view (+-22.5 deg), 512/1024/2048 columns per
+revolution at 10/20 Hz, about 1-3 cm range precision, ~100 m range on dark targets):
+
+- Beam b (0 = lowest) has elevation el_b = linspace(fov_min, fov_max, beams)[b].
+- Column j fires at azimuth az_j = 2*pi*j/C, counter-clockwise from the LiDAR +x axis (LiDAR frame: x forward,
+  y left, z up), at time `t_cols_s[j]` from the pose `T_map_lidar_cols[j]`. So a scan taken while driving is
+  motion-distorted exactly as a real rolling scan is; each point is expressed in the LiDAR frame *at its own
+  column's pose* and carries that column's timestamp.
+- A ray returns the nearest of: the terrain (bilinear heightmap, the same interpolation as `World.height_at`),
+  tree trunks (vertical finite cylinders), rocks (solid axis-aligned ellipsoids) and foliage (tree crowns and
+  bushes, axis-aligned ellipsoids that are *not* solid, see below). Returns nearer than `min_range_m` (the
+  sensor's blind zone) or farther than `max_range_m`, sky, and dropped returns are absent from the scan, never
+  zero points.
+- Range noise: Gaussian along the ray, std `range_noise_std_m`. Dropout: each return lost with probability
+  `dropout`.
+
+Foliage (why crowns are not solid): a laser beam entering a tree crown or a bush meets leaves and twigs at a
+random depth, and part of the beams pass through the gaps. The standard model is Beer-Lambert extinction: the
+probability that a beam travels a distance d inside the crown without a return is exp(-k d), with
+k = G * Omega * LAD (projection function G ~ 0.5, clumping Omega, leaf area density LAD in m^2/m^3); see
+Morsdorf et al., "Estimation of LAI and fractional cover from small footprint airborne laser scanning data
+based on gap fraction", Remote Sensing of Environment 104 (2006) 50-61, and for ground robots Lalonde et al.,
+"Natural terrain classification using three-dimensional ladar data for ground robot mobility", J. Field Robotics
+23(10) (2006), which describes vegetation as scattered, porous returns. Each foliage ellipsoid a ray crosses draws
+its own exponential depth; the ray returns at entry + depth if that lies inside the crown, else it passes on.
+Competing independent exponentials give exactly the Beer-Lambert law for overlapping crowns. This makes scans in
+vegetation noisy and partly see-through, which is what makes LiDAR odometry harder there.
+
+Speed: terrain by sphere tracing with a Lipschitz bound of the heightmap (the ray's height above ground can fall
+no faster than L = G_max*|d_xy| - d_z, so a step of (height above ground)/L never skips a surface), floored at a
+fraction of a grid cell, then bisection; objects by a 2D DDA through a uniform grid of object indices with a
+per-cell top height to skip cells the ray passes above. `prange` over columns; threads follow numba's
+configuration (NUMBA_NUM_THREADS, or `numba.set_num_threads`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numba
+import numpy as np
+from scipy.ndimage import maximum_filter
+
+from sim.scenario import LidarConfig
+from sim.world.model import ObjectKind, World
+from simimap.types import LidarModel, LidarScan
+
+log = logging.getLogger(__name__)
+
+# Hit kinds reported by `LidarSensor.cast` (for tests and debugging).
+HIT_NONE, HIT_TERRAIN, HIT_TRUNK, HIT_FOLIAGE, HIT_ROCK = 0, 1, 2, 3, 4
+
+# Beer-Lambert extinction coefficients k (1/m) for foliage: k = G * Omega * LAD with G = 0.5 and LAD about
+# 0.8-1.5 m^2/m^3 in tree crowns (Morsdorf et al. 2006 report effective LAI 1-5 over crowns a few m deep) and
+# denser shrubs. A beam through the centre of a 3 m-radius crown (6 m of foliage) passes with exp(-0.4*6) ~ 9 %.
+DEFAULT_CROWN_EXTINCTION_PER_M = 0.4
+DEFAULT_BUSH_EXTINCTION_PER_M = 0.9
+
+_OBJ_GRID_CELL_M = 4.0  # side of the uniform object grid cells
+_TILE_CELLS = 16  # terrain tiles of 16x16 height cells (8 m at 0.5 m/px) for the local bounds
+
+
+def beam_elevations_rad(cfg: LidarConfig) -> np.ndarray:
+    """(beams,) elevation of each beam in radians, lowest first (uniform spacing as on the OS1-128)."""
+    lo, hi = cfg.vertical_fov_deg
+    if hi <= lo:
+        raise ValueError(f"vertical_fov_deg must be (min, max) with min < max, got {cfg.vertical_fov_deg}")
+    return np.deg2rad(np.linspace(lo, hi, cfg.beams))
+
+
+def column_azimuths_rad(cfg: LidarConfig) -> np.ndarray:
+    """(azimuth_steps,) azimuth of each column, counter-clockwise from the LiDAR +x axis, starting at 0."""
+    return 2.0 * np.pi * np.arange(cfg.azimuth_steps) / cfg.azimuth_steps
+
+
+def range_image(scan: LidarScan, model: LidarModel) -> tuple[np.ndarray, np.ndarray]:
+    """Organise a scan as a (beams, azimuth_steps) range image.
+
+    Each point lies on its column's ray in its own LiDAR frame, so the column is recovered exactly from its
+    azimuth. Returns (range_m (B,C) float32, 0 where no return; valid (B,C) bool). Row 0 is the lowest beam.
+    """
+    rng_img = np.zeros((model.beams, model.azimuth_steps), dtype=np.float32)
+    valid = np.zeros((model.beams, model.azimuth_steps), dtype=bool)
+    if len(scan.ring) == 0:
+        return rng_img, valid
+    p = scan.points_lidar_m
+    az = np.arctan2(p[:, 1], p[:, 0]) % (2.0 * np.pi)
+    col = np.rint(az * model.azimuth_steps / (2.0 * np.pi)).astype(np.intp) % model.azimuth_steps
+    ring = scan.ring.astype(np.intp)
+    rng_img[ring, col] = np.linalg.norm(p, axis=1)
+    valid[ring, col] = True
+    return rng_img, valid
+
+
+# ----------------------------------------------------------------------------------------------------------
+# numba kernels
+
+
+@numba.njit(cache=True, inline="always")
+def _height(x, y, z, x_min, y_max, inv_m, h, w):
+    """Bilinear height at map (x, y); identical to World.height_at (edge-clamped)."""
+    c = (x - x_min) * inv_m - 0.5
+    r = (y_max - y) * inv_m - 0.5
+    c = min(max(c, 0.0), w - 1.000001)
+    r = min(max(r, 0.0), h - 1.000001)
+    c0 = int(c)
+    r0 = int(r)
+    fc = c - c0
+    fr = r - r0
+    top = z[r0, c0] * (1.0 - fc) + z[r0, c0 + 1] * fc
+    bot = z[r0 + 1, c0] * (1.0 - fc) + z[r0 + 1, c0 + 1] * fc
+    return top * (1.0 - fr) + bot * fr
+
+
+@numba.njit(cache=True)
+def _march_terrain(ox, oy, oz, dx, dy, dz, s_max, z, x_min, y_max, m_per_px, tile_lip, tile_hmax, tile_cells):
+    """Distance along the unit ray to the terrain, or inf.
+
+    Sphere tracing with a *local* Lipschitz bound: tile_lip/tile_hmax hold, per tile of tile_cells x tile_cells
+    height cells, the largest slope and height within the tile and its 8 neighbours. A step whose horizontal
+    length is at most one tile stays inside that neighbourhood, so (height above ground) / (lip*|d_xy| - d_z)
+    never skips a surface, and a ray above the neighbourhood's highest point may jump a whole tile. Steps are
+    floored at a quarter cell (a crest thinner than that may be missed), then the crossing is refined by
+    bisection and a final secant step.
+    """
+    inv_m = 1.0 / m_per_px
+    h, w = z.shape
+    nty, ntx = tile_lip.shape
+    tile_m = tile_cells * m_per_px
+    dxy = math.sqrt(dx * dx + dy * dy)
+    step_tile = tile_m / dxy if dxy > 1e-9 else np.inf  # longest step staying in the 3x3 tile neighbourhood
+    f = oz - _height(ox, oy, z, x_min, y_max, inv_m, h, w)
+    if f <= 0.0:
+        return 0.0  # origin under the ground (a blind return)
+    step_min = 0.25 * m_per_px
+    s = 0.0
+    while True:
+        px = ox + s * dx
+        py = oy + s * dy
+        pz = oz + s * dz
+        tc = int(min(max((px - x_min) * inv_m - 0.5, 0.0), w - 1.000001)) // tile_cells
+        tr = int(min(max((y_max - py) * inv_m - 0.5, 0.0), h - 1.000001)) // tile_cells
+        tc = min(tc, ntx - 1)
+        tr = min(tr, nty - 1)
+        above = pz - tile_hmax[tr, tc]
+        if above > 0.0:
+            # Above everything nearby: free flight until leaving the neighbourhood or descending to its top.
+            step = step_tile if dz >= 0.0 else min(step_tile, above / -dz)
+            if step == np.inf:
+                return np.inf  # vertical ray above the terrain
+            step = max(step, f / max(tile_lip[tr, tc] * dxy - dz, 1e-9))
+        else:
+            lip = tile_lip[tr, tc] * dxy - dz
+            step = f / lip if lip > 1e-9 else step_tile
+        step = min(max(step, step_min), step_tile)
+        s_next = s + step
+        last = False
+        if s_next >= s_max:
+            s_next = s_max
+            last = True
+        f_next = oz + s_next * dz - _height(ox + s_next * dx, oy + s_next * dy, z, x_min, y_max, inv_m, h, w)
+        if f_next <= 0.0:
+            a, b, fa, fb = s, s_next, f, f_next
+            for _ in range(12):
+                m = 0.5 * (a + b)
+                fm = oz + m * dz - _height(ox + m * dx, oy + m * dy, z, x_min, y_max, inv_m, h, w)
+                if fm > 0.0:
+                    a, fa = m, fm
+                else:
+                    b, fb = m, fm
+            return a + (b - a) * fa / (fa - fb)  # secant on the bracketing interval
+        if last:
+            return np.inf
+        s, f = s_next, f_next
+
+
+@numba.njit(cache=True, inline="always")
+def _uniform_hash(seed, k):
+    """A uniform in (0, 1) from (ray seed, object index): splitmix64, so draws are reproducible and independent."""
+    x = seed + np.uint64(k + 1) * np.uint64(0x9E3779B97F4A7C15)
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    x = x ^ (x >> np.uint64(31))
+    return (float(x >> np.uint64(11)) + 0.5) * (1.0 / 9007199254740992.0)
+
+
+@numba.njit(cache=True)
+def _hit_objects(
+    ox, oy, oz, dx, dy, dz, s_best, kind_best, obj_best, seed,
+    cell_start, cell_items, cell_top, g_x0, g_y0, g_cell, g_nx, g_ny,
+    o_kind, o_x, o_y, o_zg, o_tr, o_th, o_cc, o_cr, o_ch, o_ext,
+):
+    """Nearest object hit closer than s_best, walking the object grid with a 2D DDA (Amanatides & Woo 1987)."""
+    g_x1 = g_x0 + g_nx * g_cell
+    g_y1 = g_y0 + g_ny * g_cell
+    # Clip the ray's xy to the grid box: [t0, t1].
+    t0 = 0.0
+    t1 = s_best
+    if abs(dx) < 1e-12:
+        if ox < g_x0 or ox >= g_x1:
+            return s_best, kind_best, obj_best
+    else:
+        ta = (g_x0 - ox) / dx
+        tb = (g_x1 - ox) / dx
+        t0 = max(t0, min(ta, tb))
+        t1 = min(t1, max(ta, tb))
+    if abs(dy) < 1e-12:
+        if oy < g_y0 or oy >= g_y1:
+            return s_best, kind_best, obj_best
+    else:
+        ta = (g_y0 - oy) / dy
+        tb = (g_y1 - oy) / dy
+        t0 = max(t0, min(ta, tb))
+        t1 = min(t1, max(ta, tb))
+    if t0 >= t1:
+        return s_best, kind_best, obj_best
+    px = ox + t0 * dx
+    py = oy + t0 * dy
+    ix = min(max(int((px - g_x0) / g_cell), 0), g_nx - 1)
+    iy = min(max(int((py - g_y0) / g_cell), 0), g_ny - 1)
+    step_x = 1 if dx > 0 else -1
+    step_y = 1 if dy > 0 else -1
+    if abs(dx) > 1e-12:
+        nx_b = g_x0 + (ix + (1 if dx > 0 else 0)) * g_cell
+        t_max_x = (nx_b - ox) / dx
+        t_dx = g_cell / abs(dx)
+    else:
+        t_max_x = np.inf
+        t_dx = np.inf
+    if abs(dy) > 1e-12:
+        ny_b = g_y0 + (iy + (1 if dy > 0 else 0)) * g_cell
+        t_max_y = (ny_b - oy) / dy
+        t_dy = g_cell / abs(dy)
+    else:
+        t_max_y = np.inf
+        t_dy = np.inf
+    t_in = t0
+    while t_in < s_best and t_in < t1:
+        t_out = min(t_max_x, t_max_y, t1)
+        cell = iy * g_nx + ix
+        z_low = oz + min(t_in * dz, min(t_out, s_best) * dz)
+        if z_low <= cell_top[cell]:
+            for q in range(cell_start[cell], cell_start[cell + 1]):
+                k = cell_items[q]
+                cx = o_x[k]
+                cy = o_y[k]
+                ex = ox - cx
+                ey = oy - cy
+                # Trunk: vertical cylinder from the ground up to trunk height.
+                r = o_tr[k]
+                if r > 0.0:
+                    a = dx * dx + dy * dy
+                    if a > 1e-12:
+                        b = ex * dx + ey * dy
+                        c = ex * ex + ey * ey - r * r
+                        disc = b * b - a * c
+                        if disc >= 0.0:
+                            s0 = (-b - math.sqrt(disc)) / a
+                            if 0.0 <= s0 < s_best:
+                                zh = oz + s0 * dz
+                                if o_zg[k] <= zh <= o_zg[k] + o_th[k]:
+                                    s_best, kind_best, obj_best = s0, 2, k
+                # Ellipsoid: crown, bush or rock.
+                rh = o_cr[k]
+                rv = o_ch[k]
+                if rh > 0.0 and rv > 0.0:
+                    ez = oz - (o_zg[k] + o_cc[k])
+                    qx = ex / rh
+                    qy = ey / rh
+                    qz = ez / rv
+                    ux = dx / rh
+                    uy = dy / rh
+                    uz = dz / rv
+                    a = ux * ux + uy * uy + uz * uz
+                    b = qx * ux + qy * uy + qz * uz
+                    c = qx * qx + qy * qy + qz * qz - 1.0
+                    disc = b * b - a * c
+                    if disc >= 0.0:
+                        sq = math.sqrt(disc)
+                        s0 = (-b - sq) / a
+                        s1 = (-b + sq) / a
+                        if s1 > 0.0 and s0 < s_best:
+                            entry = max(s0, 0.0)
+                            ext = o_ext[k]
+                            if ext <= 0.0:  # solid: a rock, or foliage made opaque
+                                if entry < s_best:
+                                    s_best, kind_best, obj_best = entry, (4 if o_kind[k] == 2 else 3), k
+                            else:  # foliage: Beer-Lambert depth
+                                u = _uniform_hash(seed, k)
+                                depth = -math.log(u) / ext
+                                s_hit = entry + depth
+                                if s_hit < s1 and s_hit < s_best:
+                                    s_best, kind_best, obj_best = s_hit, 3, k
+        # next cell
+        if t_max_x < t_max_y:
+            ix += step_x
+            t_in = t_max_x
+            t_max_x += t_dx
+        else:
+            iy += step_y
+            t_in = t_max_y
+            t_max_y += t_dy
+        if ix < 0 or ix >= g_nx or iy < 0 or iy >= g_ny:
+            break
+    return s_best, kind_best, obj_best
+
+
+@numba.njit(cache=True, parallel=True)
+def _cast_scan(
+    origins, rots, cos_el, sin_el, cos_az, sin_az, scan_seed, s_max,
+    z, x_min, y_max, m_per_px, tile_lip, tile_hmax, tile_cells,
+    cell_start, cell_items, cell_top, g_x0, g_y0, g_cell, g_nx, g_ny,
+    o_kind, o_x, o_y, o_zg, o_tr, o_th, o_cc, o_cr, o_ch, o_ext,
+    out_range, out_kind, out_obj,
+):
+    """Cast C*B rays; ray i = j*B + b is column j, beam b. Writes range (inf = miss), hit kind and object."""
+    n_cols = origins.shape[0]
+    n_beams = cos_el.shape[0]
+    have_objects = cell_items.shape[0] > 0
+    for j in numba.prange(n_cols):
+        ox = origins[j, 0]
+        oy = origins[j, 1]
+        oz = origins[j, 2]
+        for b in range(n_beams):
+            lx = cos_el[b] * cos_az[j]
+            ly = cos_el[b] * sin_az[j]
+            lz = sin_el[b]
+            dx = rots[j, 0, 0] * lx + rots[j, 0, 1] * ly + rots[j, 0, 2] * lz
+            dy = rots[j, 1, 0] * lx + rots[j, 1, 1] * ly + rots[j, 1, 2] * lz
+            dz = rots[j, 2, 0] * lx + rots[j, 2, 1] * ly + rots[j, 2, 2] * lz
+            i = j * n_beams + b
+            s = _march_terrain(
+                ox, oy, oz, dx, dy, dz, s_max, z, x_min, y_max, m_per_px, tile_lip, tile_hmax, tile_cells)
+            kind = 1 if s < np.inf else 0
+            obj = -1
+            if have_objects:
+                s, kind, obj = _hit_objects(
+                    ox, oy, oz, dx, dy, dz, min(s, s_max), kind, obj,
+                    scan_seed + np.uint64(i) * np.uint64(0xD1B54A32D192ED03),
+                    cell_start, cell_items, cell_top, g_x0, g_y0, g_cell, g_nx, g_ny,
+                    o_kind, o_x, o_y, o_zg, o_tr, o_th, o_cc, o_cr, o_ch, o_ext,
+                )
+            out_range[i] = s if kind != 0 else np.inf
+            out_kind[i] = kind
+            out_obj[i] = obj
+
+
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _terrain_tiles(z: np.ndarray, m_per_px: float, tile_cells: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per tile of tile_cells^2 height cells: (slope bound, max height) over the tile and its 8 neighbours.
+
+    The bilinear surface's gradient in a cell is bounded by the largest edge difference along x and along y
+    divided by the cell size; the neighbourhood maximum makes the bounds valid for any step of at most one tile.
+    """
+    h, w = z.shape
+    ex = np.abs(np.diff(z, axis=1)) / m_per_px  # (h, w-1)
+    ey = np.abs(np.diff(z, axis=0)) / m_per_px  # (h-1, w)
+    gx = np.maximum(ex[:-1], ex[1:])  # per cell (h-1, w-1)
+    gy = np.maximum(ey[:, :-1], ey[:, 1:])
+    g = np.hypot(gx, gy)
+    nty, ntx = -(-(h - 1) // tile_cells), -(-(w - 1) // tile_cells)
+    pad_g = np.zeros((nty * tile_cells, ntx * tile_cells))
+    pad_g[: h - 1, : w - 1] = g
+    lip = pad_g.reshape(nty, tile_cells, ntx, tile_cells).max(axis=(1, 3))
+    # Heights: a tile's cells use the corner samples up to index (t+1)*tile_cells inclusive.
+    pad_z = np.full((nty * tile_cells + 1, ntx * tile_cells + 1), -np.inf)
+    pad_z[:h, :w] = z
+    zt = np.maximum.reduce([
+        pad_z[:-1, :-1].reshape(nty, tile_cells, ntx, tile_cells).max(axis=(1, 3)),
+        pad_z[1:, 1:].reshape(nty, tile_cells, ntx, tile_cells).max(axis=(1, 3)),
+    ])
+    lip = maximum_filter(lip, size=3, mode="nearest") * (1.0 + 1e-9) + 1e-9
+    zt = maximum_filter(zt, size=3, mode="nearest")
+    return np.ascontiguousarray(lip), np.ascontiguousarray(zt)
+
+
+def _object_grid(world: World, cell_m: float):
+    """CSR uniform grid over the objects' footprints: (cell_start (nx*ny+1,), items, cell_top (nx*ny,), x0, y0, nx, ny).
+
+    Cell (ix, iy) spans x in [x0 + ix*cell, ...), y in [y0 + iy*cell, ...) (y grows north; row-major by iy).
+    cell_top is the highest point of any object registered in the cell (-inf if empty).
+    """
+    o = world.objects
+    k = len(o)
+    if k == 0:
+        return (np.zeros(2, np.int64), np.zeros(0, np.int64), np.full(1, -np.inf), 0.0, 0.0, 1, 1)
+    foot = np.maximum(o.crown_radius_m, o.trunk_radius_m).astype(np.float64)
+    top = o.ground_z_m + np.maximum(o.trunk_height_m, o.crown_center_height_m + o.crown_half_height_m)
+    x0 = float(np.min(o.xy_map_m[:, 0] - foot)) - 1e-3
+    y0 = float(np.min(o.xy_map_m[:, 1] - foot)) - 1e-3
+    x1 = float(np.max(o.xy_map_m[:, 0] + foot)) + 1e-3
+    y1 = float(np.max(o.xy_map_m[:, 1] + foot)) + 1e-3
+    nx = max(1, int(np.ceil((x1 - x0) / cell_m)))
+    ny = max(1, int(np.ceil((y1 - y0) / cell_m)))
+    ix0 = np.floor((o.xy_map_m[:, 0] - foot - x0) / cell_m).astype(np.int64).clip(0, nx - 1)
+    ix1 = np.floor((o.xy_map_m[:, 0] + foot - x0) / cell_m).astype(np.int64).clip(0, nx - 1)
+    iy0 = np.floor((o.xy_map_m[:, 1] - foot - y0) / cell_m).astype(np.int64).clip(0, ny - 1)
+    iy1 = np.floor((o.xy_map_m[:, 1] + foot - y0) / cell_m).astype(np.int64).clip(0, ny - 1)
+    cells, items = [], []
+    for i in range(k):
+        gx, gy = np.meshgrid(np.arange(ix0[i], ix1[i] + 1), np.arange(iy0[i], iy1[i] + 1))
+        c = (gy * nx + gx).ravel()
+        cells.append(c)
+        items.append(np.full(c.shape, i, dtype=np.int64))
+    cells_a = np.concatenate(cells)
+    items_a = np.concatenate(items)
+    order = np.argsort(cells_a, kind="stable")
+    cells_a, items_a = cells_a[order], items_a[order]
+    counts = np.bincount(cells_a, minlength=nx * ny)
+    cell_start = np.zeros(nx * ny + 1, dtype=np.int64)
+    np.cumsum(counts, out=cell_start[1:])
+    cell_top = np.full(nx * ny, -np.inf)
+    np.maximum.at(cell_top, cells_a, top[items_a])
+    return cell_start, items_a, cell_top, x0, y0, nx, ny
+
+
+class LidarSensor:
+    """A rolling spinning LiDAR over a World (see the module docstring for geometry, noise and foliage).
+
+    world: the terrain and objects to cast against; cfg: beams, columns, rate, ranges, noise, dropout;
+    T_base_lidar: (4,4) pose of the LiDAR frame in the vehicle base frame (calibration, reported in `.model`).
+    crown_extinction_per_m / bush_extinction_per_m: Beer-Lambert k of tree crowns and bushes (0 = solid).
+    """
+
+    def __init__(
+        self,
+        world: World,
+        cfg: LidarConfig,
+        T_base_lidar: np.ndarray,
+        crown_extinction_per_m: float = DEFAULT_CROWN_EXTINCTION_PER_M,
+        bush_extinction_per_m: float = DEFAULT_BUSH_EXTINCTION_PER_M,
+    ) -> None:
+        T = np.asarray(T_base_lidar, dtype=np.float64)
+        if T.shape != (4, 4):
+            raise ValueError(f"T_base_lidar must be a (4,4) homogeneous transform, got shape {T.shape}")
+        if crown_extinction_per_m < 0 or bush_extinction_per_m < 0:
+            raise ValueError("foliage extinction coefficients must be >= 0 (0 makes foliage solid)")
+        self.cfg = cfg
+        self.world = world
+        self._model = LidarModel(
+            T_base_lidar=T.copy(), beams=cfg.beams, azimuth_steps=cfg.azimuth_steps, rate_hz=cfg.rate_hz,
+            max_range_m=cfg.max_range_m, min_range_m=cfg.min_range_m,
+        )
+        el = beam_elevations_rad(cfg)
+        az = column_azimuths_rad(cfg)
+        self._cos_el, self._sin_el = np.cos(el), np.sin(el)
+        self._cos_az, self._sin_az = np.cos(az), np.sin(az)
+        # Unit directions in the LiDAR frame, (C,B,3): the measured point is range * direction.
+        self._dirs_lidar = np.stack(
+            [np.outer(self._cos_az, self._cos_el), np.outer(self._sin_az, self._cos_el),
+             np.broadcast_to(self._sin_el, (cfg.azimuth_steps, cfg.beams))], axis=-1)
+
+        z = np.ascontiguousarray(world.height_m, dtype=np.float64)
+        if z.ndim != 2 or min(z.shape) < 2:
+            raise ValueError(f"world.height_m must be a (H,W) grid with H,W >= 2, got shape {z.shape}")
+        self._z = z
+        self._tile_lip, self._tile_hmax = _terrain_tiles(z, world.canvas.m_per_px, _TILE_CELLS)
+
+        o = world.objects
+        self._cell_start, self._cell_items, self._cell_top, gx0, gy0, gnx, gny = _object_grid(
+            world, _OBJ_GRID_CELL_M)
+        self._grid = (float(gx0), float(gy0), float(_OBJ_GRID_CELL_M), int(gnx), int(gny))
+        ext = np.zeros(len(o), dtype=np.float64)
+        kinds = np.asarray(o.kind, dtype=np.int64)
+        ext[kinds == int(ObjectKind.TREE)] = crown_extinction_per_m
+        ext[kinds == int(ObjectKind.BUSH)] = bush_extinction_per_m
+        f8 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+        self._obj = (
+            kinds, f8(o.xy_map_m[:, 0]) if len(o) else np.zeros(0), f8(o.xy_map_m[:, 1]) if len(o) else np.zeros(0),
+            f8(o.ground_z_m), f8(o.trunk_radius_m), f8(o.trunk_height_m), f8(o.crown_center_height_m),
+            f8(o.crown_radius_m), f8(o.crown_half_height_m), ext,
+        )
+        log.debug("LidarSensor: %d objects in a %dx%d grid, max slope %.2f", len(o), gnx, gny, self._tile_lip.max())
+
+    @property
+    def model(self) -> LidarModel:
+        """Calibration and geometry (what a log stores and the odometry reads)."""
+        return self._model
+
+    def cast(
+        self, T_map_lidar_cols: np.ndarray, foliage_seed: int = 0
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Exact (noise-free) ray cast of one revolution.
+
+        T_map_lidar_cols: (C,4,4) LiDAR pose per column; foliage_seed: seed of the foliage depths (each ray
+        and object gets its own uniform from a splitmix64 hash of (seed, ray, object)). Returns (range_m (C,B) float64, inf = no surface within max range; kind (C,B) int8, HIT_*;
+        object (C,B) int32 index into world.objects, -1 for terrain/none).
+        """
+        C, B = self.cfg.azimuth_steps, self.cfg.beams
+        T = np.asarray(T_map_lidar_cols, dtype=np.float64)
+        if T.shape != (C, 4, 4):
+            raise ValueError(f"T_map_lidar_cols must have shape ({C}, 4, 4) (one pose per column), got {T.shape}")
+        origins = np.ascontiguousarray(T[:, :3, 3])
+        rots = np.ascontiguousarray(T[:, :3, :3])
+        out_range = np.empty(C * B)
+        out_kind = np.empty(C * B, dtype=np.int8)
+        out_obj = np.empty(C * B, dtype=np.int32)
+        c = self.world.canvas
+        _cast_scan(
+            origins, rots, self._cos_el, self._sin_el, self._cos_az, self._sin_az, np.uint64(foliage_seed), float(self.cfg.max_range_m),
+            self._z, float(c.x_min_m), float(c.y_max_m), float(c.m_per_px), self._tile_lip, self._tile_hmax, _TILE_CELLS,
+            self._cell_start, self._cell_items, self._cell_top, *self._grid, *self._obj,
+            out_range, out_kind, out_obj,
+        )
+        return out_range.reshape(C, B), out_kind.reshape(C, B), out_obj.reshape(C, B)
+
+    def scan(self, T_map_lidar_cols: np.ndarray, t_cols_s: np.ndarray, rng: np.random.Generator) -> LidarScan:
+        """One rolling revolution.
+
+        T_map_lidar_cols: (C,4,4) pose of the LiDAR in the map frame when column j fires (C = azimuth_steps);
+        t_cols_s: (C,) increasing firing times (s); rng: all noise (range noise, dropout, foliage depths).
+        Returns a LidarScan: points (N,3) in the LiDAR frame of their own column, t_point_s (N,) their column's
+        time, ring (N,) beam index; ordered by column then beam; t_s = t_cols_s[-1] (end of the revolution).
+        """
+        C, B = self.cfg.azimuth_steps, self.cfg.beams
+        t = np.asarray(t_cols_s, dtype=np.float64)
+        if t.shape != (C,):
+            raise ValueError(f"t_cols_s must have shape ({C},) (one time per column), got {t.shape}")
+        if C > 1 and np.any(np.diff(t) < 0):
+            raise ValueError("t_cols_s must be non-decreasing (columns fire in order during the revolution)")
+        # Random numbers are drawn in a fixed order (foliage seed, then noise and dropout per surface hit in
+        # ray order), so the same Generator state gives the same scan.
+        foliage_seed = int(rng.integers(0, 2**63))
+        true_range, kind, _ = self.cast(T_map_lidar_cols, foliage_seed)
+        hit = (kind != HIT_NONE) & (true_range >= self.cfg.min_range_m)  # nearer: blind zone, no return
+        cols, beams = np.nonzero(hit)  # row-major: column then beam (time order)
+        n = len(cols)
+        r = true_range[cols, beams] + rng.standard_normal(n) * self.cfg.range_noise_std_m
+        keep = (rng.random(n) >= self.cfg.dropout) & (r >= self.cfg.min_range_m) & (r <= self.cfg.max_range_m)
+        cols, beams, r = cols[keep], beams[keep], r[keep]
+        pts = self._dirs_lidar[cols, beams] * r[:, None]
+        return LidarScan(
+            t_s=float(t[-1]),
+            points_lidar_m=np.ascontiguousarray(pts, dtype=np.float64),
+            t_point_s=t[cols].copy(),
+            ring=beams.astype(np.uint16),
+        )

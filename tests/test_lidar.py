@@ -1,0 +1,271 @@
+"""LidarSensor: geometry against the World as an oracle, rolling timestamps, misses, noise, determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim.scenario import LidarConfig, Scenario
+from sim.sensors.lidar import (
+    HIT_FOLIAGE,
+    HIT_NONE,
+    HIT_ROCK,
+    HIT_TERRAIN,
+    HIT_TRUNK,
+    LidarSensor,
+    beam_elevations_rad,
+    range_image,
+)
+from sim.world.model import ObjectKind, Objects, World
+from simimap.geo import GeoFrame, MapCanvas
+
+
+def _empty_objects() -> Objects:
+    z = np.zeros(0)
+    return Objects(np.zeros(0, np.uint8), np.zeros((0, 2)), z, z, z, z, z, z)
+
+
+def synthetic_world(n: int = 240, m_per_px: float = 0.5, objects: Objects | None = None, seed: int = 0) -> World:
+    """A hilly, rough square world of n x n cells centred on the map origin."""
+    rng = np.random.default_rng(seed)
+    canvas = MapCanvas(-n * m_per_px / 2, n * m_per_px / 2, m_per_px, n, n)
+    xs, ys = canvas.pixel_centers_map_m()
+    X, Y = np.meshgrid(xs, ys)
+    H = 3.0 * np.sin(X / 17.0) * np.cos(Y / 23.0) + 0.04 * rng.standard_normal(X.shape) + 100.0
+    return World(
+        Scenario(name="synthetic"), GeoFrame.from_lonlat(105.9, 38.6, 32648), canvas, H.astype(np.float32),
+        np.zeros((2, 2)), (), objects if objects is not None else _empty_objects(),
+    )
+
+
+def objects_on(world: World, specs: list[tuple]) -> World:
+    """A copy of world with objects (kind, x, y, trunk_r, trunk_h, crown_c, crown_r, crown_hh) on its ground."""
+    a = np.array([s[1:] for s in specs], dtype=np.float64)
+    xy = a[:, :2]
+    obj = Objects(
+        np.array([s[0] for s in specs], np.uint8), xy, world.height_at(xy), a[:, 2], a[:, 3], a[:, 4], a[:, 5],
+        a[:, 6],
+    )
+    return World(world.scenario, world.geo, world.canvas, world.height_m, world.route_xy_map_m, (), obj)
+
+
+def column_poses(world: World, C: int, speed_m_s: float = 0.0, yaw_rate: float = 0.0, period_s: float = 0.1):
+    """(C,4,4) poses of a LiDAR 1.9 m above the ground at the origin, moving along +x while yawing."""
+    t = np.arange(C) * period_s / C
+    T = np.tile(np.eye(4), (C, 1, 1))
+    yaw = yaw_rate * t
+    T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = np.cos(yaw), -np.sin(yaw), np.sin(yaw), np.cos(yaw)
+    T[:, 0, 3] = speed_m_s * t
+    T[:, 2, 3] = world.height_at(T[:, :2, 3]) + 1.9
+    return T, t + 5.0
+
+
+def to_map(scan, T_cols: np.ndarray, t_cols: np.ndarray) -> np.ndarray:
+    """Transform each point with its own column's pose (found from its timestamp)."""
+    j = np.searchsorted(t_cols, scan.t_point_s)
+    assert np.all(t_cols[j] == scan.t_point_s)
+    R, p = T_cols[j, :3, :3], T_cols[j, :3, 3]
+    return np.einsum("nij,nj->ni", R, scan.points_lidar_m) + p
+
+
+CFG = LidarConfig(beams=32, azimuth_steps=256, dropout=0.0)
+
+
+def test_terrain_points_lie_on_the_ground_within_noise_while_moving():
+    w = synthetic_world()
+    s = LidarSensor(w, CFG, np.eye(4))
+    T, t = column_poses(w, CFG.azimuth_steps, speed_m_s=8.0, yaw_rate=0.5)
+    scan = s.scan(T, t, np.random.default_rng(1))
+    assert len(scan.ring) > 1000
+    p = to_map(scan, T, t)
+    dz = p[:, 2] - w.height_at(p[:, :2])
+    # A vertical offset of the true surface point: range noise (3 cm) projects onto z by at most its size.
+    assert np.abs(dz).max() < 5 * CFG.range_noise_std_m
+    r = np.linalg.norm(scan.points_lidar_m, axis=1)
+    assert r.min() >= CFG.min_range_m and r.max() <= CFG.max_range_m
+
+
+def test_exact_cast_hits_terrain_precisely_and_misses_the_sky():
+    w = synthetic_world()
+    s = LidarSensor(w, CFG, np.eye(4))
+    T, _ = column_poses(w, CFG.azimuth_steps)
+    rng_m, kind, _ = s.cast(T)
+    el = beam_elevations_rad(CFG)
+    assert np.all(kind[:, el > np.deg2rad(10)] == HIT_NONE)  # 3 m hills cannot be seen 10 deg up
+    assert np.all(np.isinf(rng_m[kind == HIT_NONE]))
+    C, B = kind.shape
+    az = 2 * np.pi * np.arange(C) / C
+    d = np.stack([np.cos(az)[:, None] * np.cos(el), np.sin(az)[:, None] * np.cos(el),
+                  np.broadcast_to(np.sin(el), (C, B))], -1)
+    hit = kind == HIT_TERRAIN
+    p = T[0, :3, 3] + d[hit] * rng_m[hit][:, None]
+    assert np.abs(p[:, 2] - w.height_at(p[:, :2])).max() < 2e-3
+
+
+def test_misses_beyond_max_range_are_absent_never_zero():
+    w = synthetic_world()
+    cfg = CFG.model_copy(update={"max_range_m": 20.0})
+    s = LidarSensor(w, cfg, np.eye(4))
+    T, t = column_poses(w, cfg.azimuth_steps)
+    scan = s.scan(T, t, np.random.default_rng(0))
+    r = np.linalg.norm(scan.points_lidar_m, axis=1)
+    assert r.max() <= 20.0 and r.min() >= cfg.min_range_m
+    full = s.scan(T, t, np.random.default_rng(0))
+    assert len(full.ring) < cfg.beams * cfg.azimuth_steps  # the sky is absent
+    assert not np.any(np.all(scan.points_lidar_m == 0, axis=1))
+
+
+def test_timestamps_span_one_revolution_and_follow_columns():
+    w = synthetic_world()
+    s = LidarSensor(w, CFG, np.eye(4))
+    T, t = column_poses(w, CFG.azimuth_steps, speed_m_s=5.0)
+    scan = s.scan(T, t, np.random.default_rng(0))
+    assert scan.t_s == t[-1]
+    span = scan.t_point_s.max() - scan.t_point_s.min()
+    assert 0.95 / CFG.rate_hz < span <= 1.0 / CFG.rate_hz
+    assert np.all(np.diff(scan.t_point_s) >= 0)
+    assert scan.ring.dtype == np.uint16 and scan.ring.max() < CFG.beams
+    # The azimuth of every point in its own frame is its column's azimuth.
+    j = np.searchsorted(t, scan.t_point_s)
+    az = np.arctan2(scan.points_lidar_m[:, 1], scan.points_lidar_m[:, 0]) % (2 * np.pi)
+    err = np.angle(np.exp(1j * (az - 2 * np.pi * j / CFG.azimuth_steps)))
+    assert np.abs(err).max() < 1e-9
+
+
+def test_rolling_scan_is_motion_distorted_like_a_real_one():
+    """Points of the first and last columns, which look the same way, are cast from poses 1 m apart."""
+    w = synthetic_world()
+    s = LidarSensor(w, CFG, np.eye(4))
+    T, t = column_poses(w, CFG.azimuth_steps, speed_m_s=10.0)
+    scan = s.scan(T, t, np.random.default_rng(0))
+    p = to_map(scan, T, t)
+    assert np.abs(p[:, 2] - w.height_at(p[:, :2])).max() < 0.15
+    # Treating the scan as taken from the last pose (no deskew) misplaces points by up to 1 m.
+    p_naive = scan.points_lidar_m @ T[-1, :3, :3].T + T[-1, :3, 3]
+    assert np.abs(p_naive[:, 0] - p[:, 0]).max() > 0.9
+
+
+def test_object_hits_lie_on_object_surfaces():
+    w = synthetic_world()
+    w = objects_on(w, [
+        (ObjectKind.TREE, 8.0, 0.0, 0.3, 4.0, 6.0, 2.0, 2.5),
+        (ObjectKind.ROCK, 0.0, 7.0, 0.0, 0.0, 0.4, 1.2, 0.8),
+        (ObjectKind.TREE, -9.0, -3.0, 0.25, 3.0, 5.0, 2.5, 2.5),
+    ])
+    cfg = LidarConfig(beams=64, azimuth_steps=512, dropout=0.0, range_noise_std_m=0.0)
+    s = LidarSensor(w, cfg, np.eye(4), crown_extinction_per_m=0.0)  # solid crowns: exact surface check
+    T, t = column_poses(w, cfg.azimuth_steps)
+    rng_m, kind, obj = s.cast(T)
+    o = w.objects
+    el = beam_elevations_rad(cfg)
+    C, B = kind.shape
+    az = 2 * np.pi * np.arange(C) / C
+    d = np.stack([np.cos(az)[:, None] * np.cos(el), np.sin(az)[:, None] * np.cos(el),
+                  np.broadcast_to(np.sin(el), (C, B))], -1)
+    p = T[0, :3, 3] + d * np.where(np.isfinite(rng_m), rng_m, 0)[..., None]
+    trunk = kind == HIT_TRUNK
+    assert trunk.sum() > 20
+    k = obj[trunk]
+    radial = np.hypot(*(p[trunk][:, :2] - o.xy_map_m[k]).T)
+    assert np.abs(radial - o.trunk_radius_m[k]).max() < 1e-6
+    for hk in (HIT_ROCK, HIT_FOLIAGE):
+        sel = kind == hk
+        assert sel.sum() > 20
+        k = obj[sel]
+        q = (p[sel] - np.column_stack([o.xy_map_m[k], o.ground_z_m[k] + o.crown_center_height_m[k]]))
+        q /= np.column_stack([o.crown_radius_m[k], o.crown_radius_m[k], o.crown_half_height_m[k]])
+        assert np.abs(np.linalg.norm(q, axis=1) - 1.0).max() < 1e-6
+    # Objects occlude the terrain behind them: no terrain return along the rock's column beyond it.
+    assert np.all(kind[obj == 1] == HIT_ROCK)
+
+
+def test_crowns_are_porous_beer_lambert():
+    """Beams through a crown return inside it at exponential depths, and exp(-k*chord) of them pass through."""
+    w = synthetic_world()
+    w = objects_on(w, [(ObjectKind.TREE, 10.0, 0.0, 0.0, 0.0, 1.9, 4.0, 4.0)])  # crown at sensor height
+    cfg = LidarConfig(beams=64, azimuth_steps=2048, dropout=0.0, range_noise_std_m=0.0,
+                      vertical_fov_deg=(-1.0, 1.0))
+    k_ext = 0.4
+    s = LidarSensor(w, cfg, np.eye(4), crown_extinction_per_m=k_ext)
+    T, t = column_poses(w, cfg.azimuth_steps)
+    T[:, 2, 3] = w.height_at(np.zeros(2)) + 1.9 - 0.0  # one origin for every column
+    T[:, 2, 3] = w.objects.ground_z_m[0] + 1.9
+    T[:, :2, 3] = 0.0
+    # Beams through the crown's centre line: azimuth ~0, chord ~8 m; many independent draws via many scans.
+    depths, passed, n = [], 0, 0
+    for i in range(40):
+        r, kind, _ = s.cast(T, foliage_seed=i)
+        cols = np.r_[0:4, cfg.azimuth_steps - 4 : cfg.azimuth_steps]
+        for c in cols:
+            for b in range(cfg.beams):
+                n += 1
+                if kind[c, b] == HIT_FOLIAGE:
+                    depths.append(r[c, b] - 6.0)
+                else:
+                    passed += 1
+    depths = np.array(depths)
+    # Truncated exponential on [0, 8]: the pass-through fraction is exp(-k * 8) = 4 %.
+    assert abs(passed / n - np.exp(-k_ext * 8.0)) < 0.02
+    expected_mean = 1 / k_ext - 8.0 * np.exp(-k_ext * 8) / (1 - np.exp(-k_ext * 8))
+    assert abs(depths.mean() - expected_mean) < 0.15
+    assert depths.min() >= -0.05 and depths.max() <= 8.05
+
+
+def test_same_seed_same_scan_and_dropout_rate():
+    w = objects_on(synthetic_world(), [(ObjectKind.TREE, 6.0, 2.0, 0.3, 4.0, 5.0, 2.0, 2.0)])
+    cfg = LidarConfig(beams=32, azimuth_steps=256, dropout=0.1)
+    s = LidarSensor(w, cfg, np.eye(4))
+    T, t = column_poses(w, cfg.azimuth_steps, speed_m_s=3.0)
+    a = s.scan(T, t, np.random.default_rng(42))
+    b = s.scan(T, t, np.random.default_rng(42))
+    c = s.scan(T, t, np.random.default_rng(43))
+    assert np.array_equal(a.points_lidar_m, b.points_lidar_m) and np.array_equal(a.ring, b.ring)
+    assert not (len(a.ring) == len(c.ring) and np.array_equal(a.points_lidar_m, c.points_lidar_m))
+    exact = LidarSensor(w, cfg.model_copy(update={"dropout": 0.0}), np.eye(4)).scan(T, t, np.random.default_rng(42))
+    assert abs(len(a.ring) / len(exact.ring) - 0.9) < 0.02
+
+
+def test_range_noise_std_matches_config():
+    w = synthetic_world()
+    cfg = LidarConfig(beams=32, azimuth_steps=256, dropout=0.0, range_noise_std_m=0.05)
+    s = LidarSensor(w, cfg, np.eye(4))
+    T, t = column_poses(w, cfg.azimuth_steps)
+    scan = s.scan(T, t, np.random.default_rng(3))
+    true_r, kind, _ = s.cast(T, foliage_seed=0)
+    img, valid = range_image(scan, s.model)
+    truth = true_r.T  # (B, C)
+    err = img[valid].astype(np.float64) - truth[valid]
+    assert abs(err.std() - 0.05) < 0.005 and abs(err.mean()) < 0.005
+
+
+def test_range_image_layout():
+    w = synthetic_world()
+    s = LidarSensor(w, CFG, np.eye(4))
+    T, t = column_poses(w, CFG.azimuth_steps)
+    scan = s.scan(T, t, np.random.default_rng(0))
+    img, valid = range_image(scan, s.model)
+    assert img.shape == (CFG.beams, CFG.azimuth_steps) and valid.sum() == len(scan.ring)
+    assert np.all(img[~valid] == 0)
+
+
+def test_bad_inputs_are_rejected_with_clear_errors():
+    w = synthetic_world()
+    s = LidarSensor(w, CFG, np.eye(4))
+    T, t = column_poses(w, CFG.azimuth_steps)
+    with pytest.raises(ValueError, match="one pose per column"):
+        s.scan(T[:10], t, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="one time per column"):
+        s.scan(T, t[:10], np.random.default_rng(0))
+    with pytest.raises(ValueError, match="non-decreasing"):
+        s.scan(T, t[::-1], np.random.default_rng(0))
+    with pytest.raises(ValueError, match="4,4"):
+        LidarSensor(w, CFG, np.eye(3))
+
+
+def test_model_reports_calibration():
+    w = synthetic_world()
+    T_bl = np.eye(4)
+    T_bl[2, 3] = 1.9
+    m = LidarSensor(w, CFG, T_bl).model
+    assert m.beams == CFG.beams and m.azimuth_steps == CFG.azimuth_steps and m.max_range_m == CFG.max_range_m
+    assert np.array_equal(m.T_base_lidar, T_bl)
