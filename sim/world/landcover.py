@@ -1,0 +1,289 @@
+"""Land cover (trail, grass, shrub, forest, bare soil, rock, water) and 3D objects (trees, bushes, rocks).
+
+Land cover is never stored for the whole world: `landcover_raster(world, canvas)` computes it for any canvas
+from the vector trails and world-coordinate noise fields (sim.world.terrain), so a 0.2 m raster of a 10 km
+world never has to exist at once, and any tiling gives the same classes at the same place.
+
+Each class has a score field (smooth fBm of its own patch size); a pixel takes the first class, in priority
+order trail > water > rock > forest > bare soil > shrub > grass, whose score passes a threshold set so that the
+class covers its share of the world (forest_fraction, water_fraction, fixed shares for the others).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from sim.scenario import Scenario
+from sim.world.model import LandCover, ObjectKind, Objects, Trail, TrailKind, World
+from sim.world.terrain import Fbm, coarse_grid, noise_seed
+from simimap.geo import MapCanvas
+
+log = logging.getLogger(__name__)
+
+SHRUB_FRACTION = 0.14
+BARE_SOIL_FRACTION = 0.07
+ROCK_FRACTION = 0.03
+WATER_TRAIL_CLEARANCE_M = 6.0  # no pond closer than this to a trail edge
+ROUTE_CORRIDOR_M = 1.0  # free space beside the route's edge, beyond the trail itself (2 m wide vehicle)
+COVER_NODE_M = 1.0  # land-cover fields are smooth: evaluated on a 1 m world-aligned lattice, interpolated
+
+_FIELDS = ("water", "rock", "forest", "soil", "shrub")
+
+
+def _field_specs(seed: int) -> dict[str, tuple[Fbm, Fbm]]:
+    """(patch field, edge-jitter field) per class; scores are patch + 0.12 x jitter."""
+    cells = {"water": 55.0, "rock": 9.0, "forest": 70.0, "soil": 14.0, "shrub": 22.0}
+    return {
+        k: (Fbm(c, 3, noise_seed(seed, k), gain=0.5), Fbm(2.5, 2, noise_seed(seed, k + "-edge"), gain=0.5))
+        for k, c in cells.items()
+    }
+
+
+def _scores_grid(seed: int, xn: np.ndarray, yn: np.ndarray) -> np.ndarray:
+    specs = _field_specs(seed)
+    return np.stack([specs[k][0].grid(xn, yn) + 0.12 * specs[k][1].grid(xn, yn) for k in _FIELDS])
+
+
+def _scores_points(seed: int, xy: np.ndarray) -> np.ndarray:
+    specs = _field_specs(seed)
+    return np.stack([specs[k][0].points(xy) + 0.12 * specs[k][1].points(xy) for k in _FIELDS])
+
+
+@functools.lru_cache(maxsize=16)
+def _thresholds(scenario: Scenario, canvas: MapCanvas) -> np.ndarray:
+    """Score thresholds (5,) in _FIELDS order giving each class its share of the world (quantiles of the
+    scores sampled on a 10 m lattice over the world canvas)."""
+    v = scenario.vegetation
+    xs = np.arange(canvas.x_min_m, canvas.x_max_m, 10.0)
+    ys = np.arange(canvas.y_min_m, canvas.y_max_m, 10.0)
+    xy = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+    s = _scores_points(scenario.seed, xy)
+    shares = {"water": v.water_fraction, "rock": ROCK_FRACTION, "forest": v.forest_fraction,
+              "soil": BARE_SOIL_FRACTION, "shrub": SHRUB_FRACTION}
+    return np.array([np.quantile(s[i], 1.0 - shares[k]) if shares[k] > 0 else np.inf
+                     for i, k in enumerate(_FIELDS)], np.float32)
+
+
+def _classify(scores: np.ndarray, thr: np.ndarray) -> np.ndarray:
+    """(5,...) scores -> (...) uint8 LandCover, trail excluded."""
+    out = np.full(scores.shape[1:], LandCover.GRASS, np.uint8)
+    for i, cls in reversed(list(enumerate(
+            (LandCover.WATER, LandCover.ROCK, LandCover.FOREST, LandCover.BARE_SOIL, LandCover.SHRUB)))):
+        out[scores[i] > thr[i]] = cls  # reversed: higher priority written last
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Trail geometry on a canvas
+
+
+@dataclass(frozen=True)
+class TrailField:
+    """Distances on a canvas (H,W) float32 metres: to the centreline of the nearest trail (relative to its
+    half width: edge_m < 0 inside the trail), and separately to the route's centreline."""
+
+    center_m: np.ndarray  # distance to the centreline of the trail whose edge is nearest
+    edge_m: np.ndarray  # center_m - half width (negative on the trail)
+    route_center_m: np.ndarray  # distance to the route's centreline
+
+
+def _centreline_distance(trails: Sequence[Trail], canvas: MapCanvas, pad_px: int) -> np.ndarray:
+    """(H,W) float32 metres from each pixel centre to the nearest drawn centreline pixel of `trails`."""
+    h, w = canvas.shape
+    big = np.full((h + 2 * pad_px, w + 2 * pad_px), 255, np.uint8)
+    lo = np.array([canvas.x_min_m, canvas.y_min_m]) - (pad_px + 2) * canvas.m_per_px
+    hi = np.array([canvas.x_max_m, canvas.y_max_m]) + (pad_px + 2) * canvas.m_per_px
+    padded = canvas.sub_canvas(-pad_px, -pad_px, w + 2 * pad_px, h + 2 * pad_px)
+    drawn = False
+    for t in trails:
+        xy = t.xy_map_m
+        inside = np.all((xy >= lo) & (xy <= hi), axis=1)
+        if not inside.any():
+            continue
+        # keep runs of points inside the box (plus one neighbour each side, so lines cross the border)
+        keep = inside | np.concatenate([inside[1:], [False]]) | np.concatenate([[False], inside[:-1]])
+        idx = np.flatnonzero(keep)
+        breaks = np.flatnonzero(np.diff(idx) > 1) + 1
+        for run in np.split(idx, breaks):
+            if len(run) < 2:
+                continue
+            cr = np.rint(padded.map_to_px(xy[run]) * 16.0).astype(np.int32)
+            cv2.polylines(big, [cr.reshape(-1, 1, 2)], False, 0, 1, cv2.LINE_8, shift=4)
+            drawn = True
+    if not drawn:
+        return np.full((h, w), 1e4, np.float32)
+    d = cv2.distanceTransform(big, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return d[pad_px : pad_px + h, pad_px : pad_px + w] * np.float32(canvas.m_per_px)
+
+
+def trail_field(world: World, canvas: MapCanvas) -> TrailField:
+    """Distances to the trails on `canvas`, from the vector trails (the route's edge also gets a little
+    world-fixed noise so it is not ruler-straight, but never narrower than 90 % of its width)."""
+    far = 40.0
+    pad = int(math.ceil(far / canvas.m_per_px))
+    center = np.full(canvas.shape, 1e4, np.float32)
+    edge = np.full(canvas.shape, 1e4, np.float32)
+    route_center = None
+    by_width: dict[tuple[float, bool], list[Trail]] = {}
+    for t in world.trails:
+        by_width.setdefault((t.width_m, t.kind == TrailKind.ROUTE), []).append(t)
+    for (width, is_route), group in by_width.items():
+        d = _centreline_distance(group, canvas, pad)
+        e = d - np.float32(0.5 * width)
+        better = e < edge
+        center = np.where(better, d, center)
+        edge = np.where(better, e, edge)
+        if is_route:
+            route_center = d if route_center is None else np.minimum(route_center, d)
+    xs, ys = canvas.pixel_centers_map_m()
+    jitter = coarse_grid(xs, ys, 0.5, Fbm(1.6, 2, noise_seed(world.scenario.seed, "trail-edge")).grid)
+    edge = edge - np.float32(0.35) * jitter * np.minimum(1.0, np.float32(0.1) * (center + 1.0))
+    if route_center is None:
+        route_center = np.full(canvas.shape, 1e4, np.float32)
+    return TrailField(center.astype(np.float32), edge.astype(np.float32), route_center.astype(np.float32))
+
+
+def trail_mask(world: World, canvas: MapCanvas) -> np.ndarray:
+    """(H,W) bool: pixels on a trail (any kind). The truth the road-similarity stage is scored against."""
+    return trail_field(world, canvas).edge_m <= 0.0
+
+
+def _cover_from(world: World, canvas: MapCanvas, tf: TrailField) -> np.ndarray:
+    xs, ys = canvas.pixel_centers_map_m()
+    scores = coarse_grid(xs, ys, COVER_NODE_M, lambda xn, yn: _scores_grid(world.scenario.seed, xn, yn))
+    cls = _classify(scores, _thresholds(world.scenario, world.canvas))
+    # no ponds on or right beside trails: give water back to grass there
+    hw_route = 0.5 * world.scenario.trails.trail_width_m
+    cls[(cls == LandCover.WATER) & (tf.edge_m < WATER_TRAIL_CLEARANCE_M)] = LandCover.GRASS
+    cls[(cls == LandCover.ROCK) & (tf.route_center_m < hw_route + ROUTE_CORRIDOR_M)] = LandCover.BARE_SOIL
+    cls[tf.edge_m <= 0.0] = LandCover.TRAIL
+    return cls
+
+
+def landcover_raster(world: World, canvas: MapCanvas) -> np.ndarray:
+    """(H,W) uint8 LandCover over any north-up canvas in the map frame."""
+    return _cover_from(world, canvas, trail_field(world, canvas))
+
+
+def landcover_points(world: World, xy_map_m: np.ndarray) -> np.ndarray:
+    """(N,) uint8 LandCover at scattered points (N,2), trails excluded (the noise classes only)."""
+    return _classify(_scores_points(world.scenario.seed, xy_map_m), _thresholds(world.scenario, world.canvas))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Objects
+
+
+def _jittered(lo: np.ndarray, hi: np.ndarray, per_ha: float, rng: np.random.Generator) -> np.ndarray:
+    """Points (N,2) at about per_ha per hectare, one per cell of a jittered lattice (natural spacing)."""
+    if per_ha <= 0:
+        return np.zeros((0, 2))
+    step = 100.0 / math.sqrt(per_ha)
+    xs = np.arange(lo[0], hi[0], step)
+    ys = np.arange(lo[1], hi[1], step)
+    g = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+    return g + rng.uniform(0.0, step, size=g.shape)
+
+
+def _poisson(lo: np.ndarray, hi: np.ndarray, per_ha: float, rng: np.random.Generator) -> np.ndarray:
+    area_ha = float(np.prod(hi - lo)) / 1e4
+    n = rng.poisson(max(per_ha, 0.0) * area_ha)
+    return lo + rng.uniform(0.0, 1.0, size=(n, 2)) * (hi - lo)
+
+
+def trail_distances(trails: Sequence[Trail], xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) distance from points to the nearest trail edge of any trail, and to the route's centreline."""
+    route = trails[0]
+    d_route = cKDTree(_dense(route.xy_map_m)).query(xy)[0]
+    edge = d_route - 0.5 * route.width_m
+    for t in trails[1:]:
+        edge = np.minimum(edge, cKDTree(_dense(t.xy_map_m)).query(xy, distance_upper_bound=60.0)[0]
+                          - 0.5 * t.width_m)
+    return edge, d_route
+
+
+def _dense(xy: np.ndarray) -> np.ndarray:
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    t = np.arange(0.0, s[-1], 0.5)
+    return np.stack([np.interp(t, s, xy[:, 0]), np.interp(t, s, xy[:, 1])], axis=1)
+
+
+def place_objects(world: World, rng: np.random.Generator) -> Objects:
+    """Trees (trunk + crown ellipsoid), bushes and rocks over the world canvas.
+
+    Trees: jittered lattice at tree_density_per_ha inside forest, Poisson scattered_trees_per_ha elsewhere;
+    bushes mostly in shrub land; rocks mostly on rock outcrops. None on a trail or in water; nothing whose
+    crown reaches below 4 m comes within ROUTE_CORRIDOR_M of the route's edge (a clear corridor to drive)."""
+    v = world.scenario.vegetation
+    c = world.canvas
+    lo = np.array([c.x_min_m, c.y_min_m]) + 1.0
+    hi = np.array([c.x_max_m, c.y_max_m]) - 1.0
+    hw_route = 0.5 * world.scenario.trails.trail_width_m
+
+    kinds, xys, trunk_r, trunk_h, crown_c, crown_r, crown_hh = [], [], [], [], [], [], []
+
+    def add(kind: ObjectKind, xy: np.ndarray, tr, th, cc, cr, chh) -> None:
+        kinds.append(np.full(len(xy), kind, np.uint8))
+        for lst, a in ((xys, xy), (trunk_r, tr), (trunk_h, th), (crown_c, cc), (crown_r, cr), (crown_hh, chh)):
+            lst.append(np.asarray(a, np.float64).reshape(len(xy), *np.shape(a)[1:]))
+
+    # trees
+    lattice = _jittered(lo, hi, v.tree_density_per_ha, rng)
+    cand = np.concatenate([lattice, _poisson(lo, hi, v.scattered_trees_per_ha, rng)])
+    cls = landcover_points(world, cand)
+    in_forest = cls == LandCover.FOREST
+    # lattice candidates survive only in forest; Poisson (scattered) ones only outside it
+    is_lat = np.arange(len(cand)) < len(lattice)
+    keep = np.where(is_lat, in_forest, ~in_forest) & (cls != LandCover.WATER) & (cls != LandCover.ROCK)
+    xy = cand[keep]
+    n = len(xy)
+    height = rng.uniform(7.0, 20.0, n)
+    conifer = rng.uniform(size=n) < 0.5
+    cr = np.where(conifer, rng.uniform(1.3, 2.4, n), rng.uniform(2.0, 3.8, n))
+    chh = np.where(conifer, 0.38 * height, 0.28 * height)
+    cc = height - chh
+    tr = np.clip(0.012 * height + rng.uniform(0.03, 0.1, n), 0.08, 0.45)
+    add(ObjectKind.TREE, xy, tr, cc, cc, cr, chh)
+    # bushes
+    cand = _poisson(lo, hi, 2.5 * v.bush_density_per_ha, rng)
+    cls = landcover_points(world, cand)
+    p = np.select([cls == LandCover.SHRUB, cls == LandCover.FOREST, cls == LandCover.GRASS], [0.9, 0.35, 0.25], 0.0)
+    xy = cand[rng.uniform(size=len(cand)) < p]
+    n = len(xy)
+    r = rng.uniform(0.5, 1.5, n)
+    hh = r * rng.uniform(0.6, 0.9, n)
+    add(ObjectKind.BUSH, xy, np.zeros(n), np.zeros(n), 0.8 * hh, r, hh)
+    # rocks
+    cand = _poisson(lo, hi, 2.0 * v.rock_density_per_ha, rng)
+    cls = landcover_points(world, cand)
+    p = np.select([cls == LandCover.ROCK, cls == LandCover.BARE_SOIL, cls == LandCover.WATER], [1.0, 0.5, 0.0], 0.3)
+    xy = cand[rng.uniform(size=len(cand)) < p]
+    n = len(xy)
+    r = rng.uniform(0.3, 1.2, n)
+    hh = r * rng.uniform(0.4, 0.7, n)
+    add(ObjectKind.ROCK, xy, np.zeros(n), np.zeros(n), 0.25 * hh, r, hh)
+
+    kind = np.concatenate(kinds)
+    xy = np.concatenate(xys)
+    tr, th, cc, crr, chh = (np.concatenate(a) for a in (trunk_r, trunk_h, crown_c, crown_r, crown_hh))
+    # keep trails clear
+    edge, d_route = trail_distances(world.trails, xy)
+    low_crown = (cc - chh) < 4.0
+    reach = np.where(low_crown | (kind != ObjectKind.TREE), crr, tr)
+    ok = (edge > reach + 0.3) & (d_route > hw_route + ROUTE_CORRIDOR_M + reach)
+    kind, xy, tr, th, cc, crr, chh = (a[ok] for a in (kind, xy, tr, th, cc, crr, chh))
+    log.info("objects: %d trees, %d bushes, %d rocks", *(int((kind == k).sum()) for k in ObjectKind))
+    return Objects(
+        kind=kind.astype(np.uint8), xy_map_m=xy, ground_z_m=world.height_at(xy).astype(np.float64),
+        trunk_radius_m=tr, trunk_height_m=th, crown_center_height_m=cc, crown_radius_m=crr,
+        crown_half_height_m=chh,
+    )

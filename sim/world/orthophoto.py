@@ -1,0 +1,191 @@
+"""The satellite map: the capture season's world seen from above, georeferenced, north-up, in the map frame.
+
+What distinguishes it from the ground view (sim.world.appearance): tree crowns and bushes cover the ground;
+the sun (from the south-east, 50 deg up, as at a late-morning capture) casts crown shadows and shades the hills;
+the colour is that of an orthophoto (less saturated, warmer white balance, a little haze and contrast loss);
+and it is slightly blurred, as by resampling a ~0.3 m product to 0.2 m/px (the paper resamples BigMap tiles to
+0.2 m/px with bilinear interpolation, Sec. IV).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from sim.scenario import TimeOfDay
+from sim.world.appearance import _ground_rgb, ground_layers, object_colors
+from sim.world.generate import world_canvas
+from sim.world.model import ObjectKind, World
+from sim.world.terrain import Fbm, coarse_grid, noise_seed
+from simimap.geo import GeoRaster, MapCanvas
+from simimap.types import Modality
+
+log = logging.getLogger(__name__)
+
+SUN_AZIMUTH_DEG = 135.0  # clockwise from north: the sun in the south-east
+SUN_ELEVATION_DEG = 50.0
+SHADOW_STRENGTH = 0.45  # fraction of the light a crown shadow removes
+TILE_PX = 2048
+
+
+def _sun_dir() -> np.ndarray:
+    """Unit vector (x east, y north) pointing *towards* the sun, horizontal part."""
+    a = math.radians(SUN_AZIMUTH_DEG)
+    return np.array([math.sin(a), math.cos(a)])
+
+
+def _hillshade(world: World, canvas: MapCanvas) -> np.ndarray:
+    """(H,W) float32 relative illumination (1 on flat ground) of the terrain under the sun."""
+    g = world.canvas
+    # window of the height grid covering the canvas (+2 cells)
+    cr0 = g.map_to_px(np.array([canvas.x_min_m, canvas.y_max_m]))
+    cr1 = g.map_to_px(np.array([canvas.x_max_m, canvas.y_min_m]))
+    c0 = int(np.clip(np.floor(cr0[0]) - 2, 0, g.width_px - 1))
+    r0 = int(np.clip(np.floor(cr0[1]) - 2, 0, g.height_px - 1))
+    c1 = int(np.clip(np.ceil(cr1[0]) + 3, c0 + 2, g.width_px))
+    r1 = int(np.clip(np.ceil(cr1[1]) + 3, r0 + 2, g.height_px))
+    z = world.height_m[r0:r1, c0:c1].astype(np.float32)
+    dz_dcol = np.gradient(z, axis=1) / g.m_per_px  # d z / d x (east)
+    dz_drow = -np.gradient(z, axis=0) / g.m_per_px  # d z / d y (north); rows run south
+    el = math.radians(SUN_ELEVATION_DEG)
+    sx, sy = _sun_dir() * math.cos(el)
+    sz = math.sin(el)
+    # n = (-dz/dx, -dz/dy, 1)/|.|; illumination n . s relative to flat ground
+    shade = (-dz_dcol * sx - dz_drow * sy + sz) / np.sqrt(1.0 + dz_dcol**2 + dz_drow**2) / sz
+    xs, ys = canvas.pixel_centers_map_m()
+    mx = ((xs - g.x_min_m) / g.m_per_px - 0.5 - c0).astype(np.float32)
+    my = ((g.y_max_m - ys) / g.m_per_px - 0.5 - r0).astype(np.float32)
+    out = cv2.remap(shade.astype(np.float32), np.broadcast_to(mx[None, :], canvas.shape).copy(),
+                    np.broadcast_to(my[:, None], canvas.shape).copy(), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return np.clip(out, 0.3, 1.4)
+
+
+def _objects_in(world: World, canvas: MapCanvas, pad_m: float) -> np.ndarray:
+    xy = world.objects.xy_map_m
+    return np.flatnonzero((xy[:, 0] > canvas.x_min_m - pad_m) & (xy[:, 0] < canvas.x_max_m + pad_m)
+                          & (xy[:, 1] > canvas.y_min_m - pad_m) & (xy[:, 1] < canvas.y_max_m + pad_m))
+
+
+def render_orthophoto(world: World, canvas: MapCanvas) -> np.ndarray:
+    """The satellite orthophoto of the capture season over `canvas`, (H,W,3) uint8 north-up.
+
+    Ground albedo (appearance) x hillshade x crown shadows, then crowns/bushes/rocks drawn from above (lit on
+    the sun side), orthophoto colour balance and haze, and a slight resampling blur."""
+    season = world.scenario.satellite.capture_season
+    cls, under, tf, tex = ground_layers(world, canvas)
+    rgb = _ground_rgb(cls, under, tf, tex, season)
+    light = _hillshade(world, canvas)
+    ob = world.objects
+    idx = _objects_in(world, canvas, 45.0)
+    s = 16.0  # cv2 sub-pixel shift=4
+    if len(idx):
+        sun = _sun_dir()
+        tan_el = math.tan(math.radians(SUN_ELEVATION_DEG))
+        order = idx[np.argsort(ob.crown_center_height_m[idx] + ob.crown_half_height_m[idx])]
+        shadow = np.zeros(canvas.shape, np.uint8)
+        top = ob.crown_center_height_m[order]
+        length = top / tan_el
+        centre = ob.xy_map_m[order] - sun * length[:, None]
+        ccr = canvas.map_to_px(centre) * s
+        base = canvas.map_to_px(ob.xy_map_m[order]) * s
+        r_px = ob.crown_radius_m[order] / canvas.m_per_px
+        along = (ob.crown_radius_m[order] + ob.crown_half_height_m[order] / tan_el * 0.6) / canvas.m_per_px
+        ang = math.degrees(math.atan2(sun[1], -sun[0]) * -1.0)  # image angle of the shadow's long axis
+        for j in range(len(order)):
+            cv2.ellipse(shadow, (int(ccr[j, 0]), int(ccr[j, 1])), (int(along[j] * s), int(r_px[j] * s)), ang,
+                        0, 360, 255, -1, cv2.LINE_AA, 4)
+            if ob.trunk_radius_m[order[j]] > 0:
+                cv2.line(shadow, (int(base[j, 0]), int(base[j, 1])), (int(ccr[j, 0]), int(ccr[j, 1])), 255,
+                         max(1, int(2 * ob.trunk_radius_m[order[j]] / canvas.m_per_px)), cv2.LINE_AA, 4)
+        sh = cv2.GaussianBlur(shadow, (0, 0), 1.2).astype(np.float32) / 255.0
+        light = light * (1.0 - SHADOW_STRENGTH * sh)
+    rgb = rgb * light[..., None]
+    if len(idx):
+        crown_rgb, _ = object_colors(world, season, TimeOfDay.DAY, Modality.RGB)
+        xs, ys = canvas.pixel_centers_map_m()
+        grain = coarse_grid(xs, ys, 0.2, Fbm(0.6, 2, noise_seed(world.scenario.seed, "crown-grain")).grid)
+        layer = np.zeros_like(rgb)
+        cover = np.zeros(canvas.shape, np.uint8)
+        sun_px = np.array([_sun_dir()[0], -_sun_dir()[1]])
+        for j in order:
+            r = ob.crown_radius_m[j] / canvas.m_per_px
+            c = canvas.map_to_px(ob.xy_map_m[j])
+            col = crown_rgb[j].astype(np.float32)
+            dark = tuple(float(v) for v in col * 0.72)
+            lit = tuple(float(v) for v in np.minimum(col * 1.18, 255))
+            p = (int(c[0] * s), int(c[1] * s))
+            q = (int((c[0] + sun_px[0] * 0.3 * r) * s), int((c[1] + sun_px[1] * 0.3 * r) * s))
+            cv2.circle(layer, p, int(r * s), dark, -1, cv2.LINE_AA, 4)
+            cv2.circle(layer, q, int(0.62 * r * s), lit, -1, cv2.LINE_AA, 4)
+            cv2.circle(cover, p, int(r * s), 255, -1, cv2.LINE_AA, 4)
+        a = (cover.astype(np.float32) / 255.0)[..., None]
+        layer = layer * (1.0 + 0.25 * grain)[..., None]
+        rgb = rgb * (1 - a) + layer * a
+    rgb = _orthophoto_grade(rgb)
+    return cv2.GaussianBlur(rgb, (0, 0), 0.7).clip(0, 255).astype(np.uint8)
+
+
+def _orthophoto_grade(rgb: np.ndarray) -> np.ndarray:
+    """Colour of a satellite product: less saturation, warm white balance, haze, flattened contrast."""
+    grey = rgb.mean(axis=2, keepdims=True)
+    out = grey + 0.72 * (rgb - grey)
+    out = out * np.array([1.04, 1.0, 0.9], np.float32)  # warm balance
+    out = 0.88 * out + 0.12 * np.array([178.0, 182.0, 186.0], np.float32)  # atmospheric haze
+    return out.astype(np.float32)
+
+
+def satellite_canvas(world: World) -> MapCanvas:
+    """The satellite map's canvas: route bbox + satellite.margin_m at satellite.m_per_px."""
+    sat = world.scenario.satellite
+    return world_canvas(world.route_xy_map_m, sat.margin_m, sat.m_per_px)
+
+
+def iter_tiles(canvas: MapCanvas, tile_px: int = TILE_PX):
+    """Yield (row0, col0, sub-canvas) blocks of at most tile_px square covering the canvas, row-major."""
+    for r0 in range(0, canvas.height_px, tile_px):
+        for c0 in range(0, canvas.width_px, tile_px):
+            yield r0, c0, canvas.sub_canvas(c0, r0, min(tile_px, canvas.width_px - c0),
+                                            min(tile_px, canvas.height_px - r0))
+
+
+def satellite_map(world: World) -> GeoRaster:
+    """The localizer's prior: orthophoto (H,W,3) uint8 over satellite_canvas(world), built tile by tile.
+
+    With satellite.geotiff_path set, the real orthophoto is read instead (needs the `geotiff` extra)."""
+    if world.scenario.satellite.geotiff_path:
+        return load_geotiff(world, Path(world.scenario.satellite.geotiff_path))
+    canvas = satellite_canvas(world)
+    pixels = np.empty((*canvas.shape, 3), np.uint8)
+    for r0, c0, sub in iter_tiles(canvas):
+        pixels[r0 : r0 + sub.height_px, c0 : c0 + sub.width_px] = render_orthophoto(world, sub)
+    return GeoRaster(pixels, canvas, world.geo)
+
+
+def load_geotiff(world: World, path: Path) -> GeoRaster:
+    """A real orthophoto (GeoTIFF in the world's UTM zone) resampled bilinearly onto satellite_canvas(world)."""
+    try:
+        import rasterio
+        from rasterio.enums import Resampling
+        from rasterio.windows import from_bounds
+    except ImportError:
+        raise ImportError(
+            "satellite.geotiff_path needs rasterio: pip install 'simimappose[geotiff]' (or pip install rasterio)"
+        ) from None
+    if not path.is_file():
+        raise FileNotFoundError(f"satellite.geotiff_path: no such file {path}")
+    canvas = satellite_canvas(world)
+    with rasterio.open(path) as src:
+        epsg = src.crs.to_epsg() if src.crs else None
+        if epsg != world.geo.epsg:
+            raise ValueError(f"{path}: CRS EPSG:{epsg}, but the scenario's geo.epsg is {world.geo.epsg}; "
+                             "reproject it (gdalwarp -t_srs EPSG:%d) or change geo.epsg" % world.geo.epsg)
+        e0, n1 = world.geo.map_to_utm(np.array([canvas.x_min_m, canvas.y_max_m]))
+        e1, n0 = world.geo.map_to_utm(np.array([canvas.x_max_m, canvas.y_min_m]))
+        win = from_bounds(e0, n0, e1, n1, transform=src.transform)
+        data = src.read(indexes=[1, 2, 3] if src.count >= 3 else [1, 1, 1], window=win, boundless=True,
+                        out_shape=(3, canvas.height_px, canvas.width_px), resampling=Resampling.bilinear)
+    return GeoRaster(np.ascontiguousarray(np.moveaxis(data, 0, 2)).astype(np.uint8), canvas, world.geo)
