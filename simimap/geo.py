@@ -65,6 +65,19 @@ class GeoFrame:
         e, n = self._from_lonlat.transform(ll[:, 0], ll[:, 1])
         return self.utm_to_map(np.stack([e, n], axis=1))
 
+    def grid_convergence_rad(self, xy_map_m: np.ndarray) -> np.ndarray:
+        """(N,) meridian convergence at (N,2) map points: the map-frame yaw of true east (radians, CCW).
+
+        UTM grid north differs from true north by up to a few degrees away from the central meridian, so an
+        ENU (true) yaw and a map-frame yaw differ by this angle: yaw_map = yaw_enu + grid_convergence_rad.
+        Computed numerically (a 10 m step along the meridian through pyproj).
+        """
+        xy = np.atleast_2d(np.asarray(xy_map_m, dtype=np.float64))
+        ll = self.map_to_lonlat(xy)
+        north = self.lonlat_to_map(ll + np.array([0.0, 1e-4]))  # ~11 m towards true north
+        d = north - xy
+        return np.arctan2(d[:, 1], d[:, 0]) - np.pi / 2
+
 
 @dataclass(frozen=True)
 class MapCanvas:
