@@ -1,0 +1,52 @@
+"""Configuration of the road-similarity stage (torch-free, so that configs load without importing torch)."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from simimap.config import Config
+from simimap.similarity.prototypes import PrototypeConfig
+
+
+class UNetConfig(Config):
+    """Architecture of the U-Net. Changing any field changes the weights file's expected tensors."""
+
+    channels: tuple[int, ...] = (8, 16, 32, 64)  # encoder widths, full res first; len = number of levels
+    feature_channels: int = Field(64, ge=1)  # width of the feature layer (paper: 64)
+    in_channels: int = 3
+
+    @property
+    def downsample_factor(self) -> int:
+        """Input height/width must be a multiple of this (features.py pads to it)."""
+        return 2 ** (len(self.channels) - 1)
+
+
+class BevSimilarityConfig(Config):
+    """BEV road similarity (paper §III-C). Features are recomputed every `feature_every_n_frames` BEV frames
+    (at `feature_scale` of the BEV resolution); in between, the last similarity image is warped to the current
+    BEV pose and masked with the current observed mask."""
+
+    weights_path: str | None = None  # None: the shipped weights
+    feature_scale: float = Field(0.5, gt=0.05, le=1.0)  # run the U-Net on the BEV resized by this factor
+    feature_every_n_frames: int = Field(1, ge=1, le=100)
+    center_features: bool = True  # subtract the image's mean feature before cosine similarity
+    footprint_half_width_m: float = Field(0.6, ge=0.0, le=5.0)  # lateral extent of the driven pixels
+    min_trajectory_age_m: float = Field(
+        0.0, ge=0.0
+    )  # skip the newest metres of trajectory (not yet observed)
+    prototypes: PrototypeConfig = PrototypeConfig()
+
+
+class SatSimilarityConfig(Config):
+    """Global satellite road-similarity map (paper §III-C, Fig. 7): patches centred on route points every
+    `spacing_m`, prototypes from the route's pixels in each patch, feathered stitching into one map."""
+
+    weights_path: str | None = None
+    patch_px: int = Field(512, ge=32, le=4096)
+    spacing_m: float = Field(40.0, gt=0.0)
+    route_half_width_m: float = Field(
+        0.6, ge=0.0, le=10.0
+    )  # pixels within this of the route are road samples
+    feature_scale: float = Field(1.0, gt=0.05, le=1.0)
+    center_features: bool = True
+    prototypes: PrototypeConfig = PrototypeConfig(vectors_per_update=256)
