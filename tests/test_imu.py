@@ -73,7 +73,7 @@ def test_bias_random_walk_increments_and_initial_bias():
 
 
 def test_allan_deviation_shows_white_noise_and_random_walk():
-    """Allan deviation: N/sqrt(tau) at short tau (angle random walk), K*sqrt(tau/3) at long tau (rate random walk)."""
+    """Allan deviation: N/sqrt(tau) at short tau (angle random walk), K*sqrt(tau/3) at long tau."""
     N, K, rate = 2e-3, 2e-3, 100.0
     cfg = QUIET.model_copy(update={"rate_hz": rate, "gyro_noise_density_rad_s_sqrt_hz": N,
                                    "gyro_bias_random_walk_rad_s2_sqrt_hz": K})

@@ -25,7 +25,9 @@ def _empty_objects() -> Objects:
     return Objects(np.zeros(0, np.uint8), np.zeros((0, 2)), z, z, z, z, z, z)
 
 
-def synthetic_world(n: int = 240, m_per_px: float = 0.5, objects: Objects | None = None, seed: int = 0) -> World:
+def synthetic_world(
+    n: int = 240, m_per_px: float = 0.5, objects: Objects | None = None, seed: int = 0
+) -> World:
     """A hilly, rough square world of n x n cells centred on the map origin."""
     rng = np.random.default_rng(seed)
     canvas = MapCanvas(-n * m_per_px / 2, n * m_per_px / 2, m_per_px, n, n)
@@ -39,12 +41,12 @@ def synthetic_world(n: int = 240, m_per_px: float = 0.5, objects: Objects | None
 
 
 def objects_on(world: World, specs: list[tuple]) -> World:
-    """A copy of world with objects (kind, x, y, trunk_r, trunk_h, crown_c, crown_r, crown_hh) on its ground."""
+    """A copy of world with objects (kind, x, y, trunk_r, trunk_h, crown_c, crown_r, crown_hh) on it."""
     a = np.array([s[1:] for s in specs], dtype=np.float64)
     xy = a[:, :2]
     obj = Objects(
-        np.array([s[0] for s in specs], np.uint8), xy, world.height_at(xy), a[:, 2], a[:, 3], a[:, 4], a[:, 5],
-        a[:, 6],
+        np.array([s[0] for s in specs], np.uint8), xy, world.height_at(xy),
+        a[:, 2], a[:, 3], a[:, 4], a[:, 5], a[:, 6],
     )
     return World(world.scenario, world.geo, world.canvas, world.height_m, world.route_xy_map_m, (), obj)
 
@@ -100,6 +102,32 @@ def test_exact_cast_hits_terrain_precisely_and_misses_the_sky():
     hit = kind == HIT_TERRAIN
     p = T[0, :3, 3] + d[hit] * rng_m[hit][:, None]
     assert np.abs(p[:, 2] - w.height_at(p[:, :2])).max() < 2e-3
+
+
+def test_tilted_lidar_on_a_rolling_pitching_vehicle_still_lies_on_the_ground():
+    w = synthetic_world()
+    s = LidarSensor(w, CFG, np.eye(4))
+    T, t = column_poses(w, CFG.azimuth_steps, speed_m_s=4.0, yaw_rate=0.3)
+    roll, pitch = np.deg2rad(9.0), np.deg2rad(-6.0)
+    Rx = np.array([[1, 0, 0], [0, np.cos(roll), -np.sin(roll)], [0, np.sin(roll), np.cos(roll)]])
+    Ry = np.array([[np.cos(pitch), 0, np.sin(pitch)], [0, 1, 0], [-np.sin(pitch), 0, np.cos(pitch)]])
+    T[:, :3, :3] = T[:, :3, :3] @ Rx @ Ry
+    scan = LidarSensor(w, CFG.model_copy(update={"range_noise_std_m": 0.0}), np.eye(4)).scan(
+        T, t, np.random.default_rng(0))
+    p = to_map(scan, T, t)
+    assert len(p) > 1000
+    assert np.abs(p[:, 2] - w.height_at(p[:, :2])).max() < 2e-3
+    # Exhaustive check of occlusion: a brute-force march along a sample of rays finds no earlier crossing.
+    rng_m, kind, _ = s.cast(T)
+    el = beam_elevations_rad(CFG)
+    az = 2 * np.pi * np.arange(CFG.azimuth_steps) / CFG.azimuth_steps
+    for j in range(0, CFG.azimuth_steps, 16):
+        for b in range(0, CFG.beams, 3):
+            d = T[j, :3, :3] @ [np.cos(el[b]) * np.cos(az[j]), np.cos(el[b]) * np.sin(az[j]), np.sin(el[b])]
+            s_end = min(rng_m[j, b], CFG.max_range_m) - 0.05
+            ss = np.arange(0.0, max(s_end, 0.0), 0.05)
+            q = T[j, :3, 3] + ss[:, None] * d
+            assert np.all(q[:, 2] > w.height_at(q[:, :2])), (j, b)
 
 
 def test_misses_beyond_max_range_are_absent_never_zero():
@@ -180,7 +208,7 @@ def test_object_hits_lie_on_object_surfaces():
 
 
 def test_crowns_are_porous_beer_lambert():
-    """Beams through a crown return inside it at exponential depths, and exp(-k*chord) of them pass through."""
+    """Beams through a crown return inside it at exponential depths; exp(-k*chord) of them pass."""
     w = synthetic_world()
     w = objects_on(w, [(ObjectKind.TREE, 10.0, 0.0, 0.0, 0.0, 1.9, 4.0, 4.0)])  # crown at sensor height
     cfg = LidarConfig(beams=64, azimuth_steps=2048, dropout=0.0, range_noise_std_m=0.0,
@@ -221,7 +249,8 @@ def test_same_seed_same_scan_and_dropout_rate():
     c = s.scan(T, t, np.random.default_rng(43))
     assert np.array_equal(a.points_lidar_m, b.points_lidar_m) and np.array_equal(a.ring, b.ring)
     assert not (len(a.ring) == len(c.ring) and np.array_equal(a.points_lidar_m, c.points_lidar_m))
-    exact = LidarSensor(w, cfg.model_copy(update={"dropout": 0.0}), np.eye(4)).scan(T, t, np.random.default_rng(42))
+    exact = LidarSensor(w, cfg.model_copy(update={"dropout": 0.0}), np.eye(4))
+    exact = exact.scan(T, t, np.random.default_rng(42))
     assert abs(len(a.ring) / len(exact.ring) - 0.9) < 0.02
 
 

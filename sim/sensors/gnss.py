@@ -2,10 +2,10 @@
 
 - Position: the true base-frame origin (the antenna lever arm is ignored: the receiver is taken to report the
   solution at the vehicle base origin, as a GNSS/INS configured with its lever arm does) plus independent
-  Gaussian noise of std `horizontal_std_m` on east and on north, converted to WGS84 lat/lon through the scene's
-  UTM zone (`GeoFrame.map_to_lonlat`, pyproj). Altitude: the map-frame height plus noise of twice that std
-  (RTK vertical accuracy is typically about twice the horizontal). `alt_m` is the map-frame z (the scene's
-  local vertical datum), not an ellipsoidal height.
+  Gaussian noise of std `horizontal_std_m` on east and on north, converted to WGS84 lat/lon through the
+  scene's UTM zone (`GeoFrame.map_to_lonlat`, pyproj). Altitude: the map-frame height plus noise of twice
+  that std (RTK vertical accuracy is typically about twice the horizontal). `alt_m` is the map-frame z
+  (the scene's local vertical datum), not an ellipsoidal height.
 - Heading: true ENU yaw (counter-clockwise from true east, as `GnssFix` specifies), i.e. the map yaw minus the
   UTM meridian convergence at the vehicle (`GeoFrame.grid_convergence_rad`: ~0.6 deg at the default scene),
   plus Gaussian noise of std `heading_std_deg`. Convert back with yaw_map = yaw_enu + grid_convergence_rad.
@@ -29,7 +29,7 @@ log = logging.getLogger(__name__)
 
 
 class GnssModel:
-    """GNSS/INS fixes from the true pose (see the module docstring). Stateless apart from its configuration."""
+    """GNSS/INS fixes from the true pose (see the module docstring); stateless beyond its configuration."""
 
     def __init__(self, cfg: GnssConfig, outages: tuple[Outage, ...], geo: GeoFrame) -> None:
         self.cfg = cfg

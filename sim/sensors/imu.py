@@ -43,7 +43,8 @@ class ImuModel:
 
     def __init__(self, cfg: ImuConfig, rng: np.random.Generator) -> None:
         if not isinstance(rng, np.random.Generator):
-            raise TypeError(f"rng must be a numpy.random.Generator (np.random.default_rng(seed)), got {type(rng)}")
+            raise TypeError(
+                f"rng must be a numpy.random.Generator (np.random.default_rng(seed)), got {type(rng)}")
         self.cfg = cfg
         self._rng = rng
         self._bias_gyro = rng.standard_normal(3) * cfg.gyro_bias_initial_std_rad_s
@@ -78,7 +79,8 @@ class ImuModel:
         a = np.asarray(a_map_m_s2, dtype=np.float64)
         if t.ndim != 1 or R.shape != (M, 3, 3) or w.shape != (M, 3) or a.shape != (M, 3):
             raise ValueError(
-                f"ImuModel.measure expects t_s (M,), R_map_imu (M,3,3), omega_imu_rad_s (M,3), a_map_m_s2 (M,3); "
+                "ImuModel.measure expects t_s (M,), R_map_imu (M,3,3), omega_imu_rad_s (M,3), "
+                f"a_map_m_s2 (M,3); "
                 f"got {t.shape}, {R.shape}, {w.shape}, {a.shape}"
             )
         if M == 0:

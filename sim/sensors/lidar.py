@@ -1,38 +1,39 @@
 """Rolling 360-degree spinning LiDAR: numba ray casting against the World's terrain and objects.
 
-Geometry (defaults: Ouster OS1-128, datasheet rev 7 / firmware 2.x "OS1 Mid-Range High-Resolution Imaging Lidar":
-128 channels spread uniformly over a 45 deg vertical field of view (+-22.5 deg), 512/1024/2048 columns per
-revolution at 10/20 Hz, about 1-3 cm range precision, ~100 m range on dark targets):
+Defaults follow the Ouster OS1-128 (OS1 datasheet, rev 7): 128 channels spread uniformly over a 45 deg
+vertical field of view (+-22.5 deg), 512/1024/2048 columns per revolution at 10/20 Hz, about 1-3 cm range
+precision, roughly 100 m range on dark (10 %) targets.
 
 - Beam b (0 = lowest) has elevation el_b = linspace(fov_min, fov_max, beams)[b].
-- Column j fires at azimuth az_j = 2*pi*j/C, counter-clockwise from the LiDAR +x axis (LiDAR frame: x forward,
-  y left, z up), at time `t_cols_s[j]` from the pose `T_map_lidar_cols[j]`. So a scan taken while driving is
-  motion-distorted exactly as a real rolling scan is; each point is expressed in the LiDAR frame *at its own
-  column's pose* and carries that column's timestamp.
-- A ray returns the nearest of: the terrain (bilinear heightmap, the same interpolation as `World.height_at`),
-  tree trunks (vertical finite cylinders), rocks (solid axis-aligned ellipsoids) and foliage (tree crowns and
-  bushes, axis-aligned ellipsoids that are *not* solid, see below). Returns nearer than `min_range_m` (the
-  sensor's blind zone) or farther than `max_range_m`, sky, and dropped returns are absent from the scan, never
-  zero points.
-- Range noise: Gaussian along the ray, std `range_noise_std_m`. Dropout: each return lost with probability
-  `dropout`.
+- Column j fires at azimuth az_j = 2*pi*j/C, counter-clockwise from the LiDAR +x axis (LiDAR frame: x
+  forward, y left, z up), at time `t_cols_s[j]` from the pose `T_map_lidar_cols[j]`. A scan taken while
+  driving is therefore motion-distorted exactly as a real rolling scan is: each point is expressed in the
+  LiDAR frame *at its own column's pose* and carries that column's timestamp.
+- A ray returns the nearest of: the terrain (bilinear heightmap, the same interpolation as
+  `World.height_at`), tree trunks (vertical finite cylinders), rocks (solid axis-aligned ellipsoids) and
+  foliage (tree crowns and bushes: axis-aligned ellipsoids that are *not* solid, see below). Returns nearer
+  than `min_range_m` (the blind zone) or farther than `max_range_m`, sky, and dropped returns are absent
+  from the scan, never zero points.
+- Range noise: Gaussian along the ray, std `range_noise_std_m`. Dropout: each return is lost with
+  probability `dropout`.
 
-Foliage (why crowns are not solid): a laser beam entering a tree crown or a bush meets leaves and twigs at a
-random depth, and part of the beams pass through the gaps. The standard model is Beer-Lambert extinction: the
-probability that a beam travels a distance d inside the crown without a return is exp(-k d), with
+Foliage (why crowns are not solid): a beam entering a tree crown or a bush meets leaves and twigs at a random
+depth, and part of the beams pass through the gaps. The standard model is Beer-Lambert extinction: the
+probability that a beam travels a distance d inside foliage without a return is exp(-k d), with
 k = G * Omega * LAD (projection function G ~ 0.5, clumping Omega, leaf area density LAD in m^2/m^3); see
 Morsdorf et al., "Estimation of LAI and fractional cover from small footprint airborne laser scanning data
-based on gap fraction", Remote Sensing of Environment 104 (2006) 50-61, and for ground robots Lalonde et al.,
-"Natural terrain classification using three-dimensional ladar data for ground robot mobility", J. Field Robotics
-23(10) (2006), which describes vegetation as scattered, porous returns. Each foliage ellipsoid a ray crosses draws
-its own exponential depth; the ray returns at entry + depth if that lies inside the crown, else it passes on.
-Competing independent exponentials give exactly the Beer-Lambert law for overlapping crowns. This makes scans in
-vegetation noisy and partly see-through, which is what makes LiDAR odometry harder there.
+based on gap fraction", Remote Sensing of Environment 104 (2006) 50-61; for ground robots, Lalonde et al.,
+"Natural terrain classification using three-dimensional ladar data for ground robot mobility", J. Field
+Robotics 23(10) (2006) describe vegetation as scattered, porous returns. Each foliage ellipsoid a ray crosses
+draws its own exponential depth; the ray returns at entry + depth if that lies inside the ellipsoid, else it
+passes on. Independent competing exponentials give exactly the Beer-Lambert law for overlapping crowns. Scans
+in vegetation are thus noisy and partly see-through, which is what makes LiDAR odometry harder there.
 
-Speed: terrain by sphere tracing with a Lipschitz bound of the heightmap (the ray's height above ground can fall
-no faster than L = G_max*|d_xy| - d_z, so a step of (height above ground)/L never skips a surface), floored at a
-fraction of a grid cell, then bisection; objects by a 2D DDA through a uniform grid of object indices with a
-per-cell top height to skip cells the ray passes above. `prange` over columns; threads follow numba's
+Speed: the terrain is cast one column at a time. All beams of a column lie in one plane through the origin;
+one walk along the terrain's cross-section with that plane finds every beam's first crossing (occlusion
+included), which is then refined on the beam's own ray (bisection + secant), so a column costs O(samples +
+beams) instead of O(beams x steps). Objects: a 2D DDA through a uniform grid of object indices, with a
+per-cell top height to skip cells a ray passes above. `prange` over columns; the thread count follows numba's
 configuration (NUMBA_NUM_THREADS, or `numba.set_num_threads`).
 """
 
@@ -43,7 +44,6 @@ import math
 
 import numba
 import numpy as np
-from scipy.ndimage import maximum_filter
 
 from sim.scenario import LidarConfig
 from sim.world.model import ObjectKind, World
@@ -55,13 +55,13 @@ log = logging.getLogger(__name__)
 HIT_NONE, HIT_TERRAIN, HIT_TRUNK, HIT_FOLIAGE, HIT_ROCK = 0, 1, 2, 3, 4
 
 # Beer-Lambert extinction coefficients k (1/m) for foliage: k = G * Omega * LAD with G = 0.5 and LAD about
-# 0.8-1.5 m^2/m^3 in tree crowns (Morsdorf et al. 2006 report effective LAI 1-5 over crowns a few m deep) and
-# denser shrubs. A beam through the centre of a 3 m-radius crown (6 m of foliage) passes with exp(-0.4*6) ~ 9 %.
+# 0.8-1.5 m^2/m^3 in tree crowns (Morsdorf et al. 2006 report effective LAI 1-5 over crowns a few metres
+# deep) and denser shrubs. A beam through the centre of a 3 m-radius crown (6 m of foliage) passes with
+# probability exp(-0.4 * 6) ~ 9 %.
 DEFAULT_CROWN_EXTINCTION_PER_M = 0.4
 DEFAULT_BUSH_EXTINCTION_PER_M = 0.9
 
 _OBJ_GRID_CELL_M = 4.0  # side of the uniform object grid cells
-_TILE_CELLS = 16  # terrain tiles of 16x16 height cells (8 m at 0.5 m/px) for the local bounds
 
 
 def beam_elevations_rad(cfg: LidarConfig) -> np.ndarray:
@@ -117,70 +117,74 @@ def _height(x, y, z, x_min, y_max, inv_m, h, w):
 
 
 @numba.njit(cache=True)
-def _march_terrain(ox, oy, oz, dx, dy, dz, s_max, z, x_min, y_max, m_per_px, tile_lip, tile_hmax, tile_cells):
-    """Distance along the unit ray to the terrain, or inf.
+def _terrain_column(
+    ox, oy, oz, ux, uy, uz, vx, vy, vz, cos_el, tan_el, s_max, z, x_min, y_max, m_per_px, out_s,
+):
+    """Terrain ranges of all beams of one column (out_s[b] = inf where a beam meets no terrain within s_max).
 
-    Sphere tracing with a *local* Lipschitz bound: tile_lip/tile_hmax hold, per tile of tile_cells x tile_cells
-    height cells, the largest slope and height within the tile and its 8 neighbours. A step whose horizontal
-    length is at most one tile stays inside that neighbourhood, so (height above ground) / (lip*|d_xy| - d_z)
-    never skips a surface, and a ray above the neighbourhood's highest point may jump a whole tile. Steps are
-    floored at a quarter cell (a crest thinner than that may be missed), then the crossing is refined by
-    bisection and a final secant step.
+    The beams of a column lie in one plane through the LiDAR origin o, spanned by u (the column's direction at
+    zero elevation) and v (the LiDAR's z axis): beam b is d_b = cos(el_b) u + sin(el_b) v. Walk the terrain's
+    cross-section with that plane once, in steps of half a height cell along u: at abscissa a the section's
+    ordinate is b(a) (solved with a few Newton steps along v from the previous sample). Beam b is under the
+    terrain at a iff b(a) >= a tan(el_b), so, beams being sorted by elevation, a single pass finds each beam's
+    first crossing (occlusion included) in O(samples + beams). Each crossing is then refined on the beam's own
+    ray by bisection and a secant step on f(s) = z_ray(s) - h(xy_ray(s)).
     """
     inv_m = 1.0 / m_per_px
     h, w = z.shape
-    nty, ntx = tile_lip.shape
-    tile_m = tile_cells * m_per_px
-    dxy = math.sqrt(dx * dx + dy * dy)
-    step_tile = tile_m / dxy if dxy > 1e-9 else np.inf  # longest step staying in the 3x3 tile neighbourhood
-    f = oz - _height(ox, oy, z, x_min, y_max, inv_m, h, w)
-    if f <= 0.0:
-        return 0.0  # origin under the ground (a blind return)
-    step_min = 0.25 * m_per_px
-    s = 0.0
-    while True:
-        px = ox + s * dx
-        py = oy + s * dy
-        pz = oz + s * dz
-        tc = int(min(max((px - x_min) * inv_m - 0.5, 0.0), w - 1.000001)) // tile_cells
-        tr = int(min(max((y_max - py) * inv_m - 0.5, 0.0), h - 1.000001)) // tile_cells
-        tc = min(tc, ntx - 1)
-        tr = min(tr, nty - 1)
-        above = pz - tile_hmax[tr, tc]
-        if above > 0.0:
-            # Above everything nearby: free flight until leaving the neighbourhood or descending to its top.
-            step = step_tile if dz >= 0.0 else min(step_tile, above / -dz)
-            if step == np.inf:
-                return np.inf  # vertical ray above the terrain
-            step = max(step, f / max(tile_lip[tr, tc] * dxy - dz, 1e-9))
-        else:
-            lip = tile_lip[tr, tc] * dxy - dz
-            step = f / lip if lip > 1e-9 else step_tile
-        step = min(max(step, step_min), step_tile)
-        s_next = s + step
-        last = False
-        if s_next >= s_max:
-            s_next = s_max
-            last = True
-        f_next = oz + s_next * dz - _height(ox + s_next * dx, oy + s_next * dy, z, x_min, y_max, inv_m, h, w)
-        if f_next <= 0.0:
-            a, b, fa, fb = s, s_next, f, f_next
-            for _ in range(12):
-                m = 0.5 * (a + b)
-                fm = oz + m * dz - _height(ox + m * dx, oy + m * dy, z, x_min, y_max, inv_m, h, w)
-                if fm > 0.0:
-                    a, fa = m, fm
-                else:
-                    b, fb = m, fm
-            return a + (b - a) * fa / (fa - fb)  # secant on the bracketing interval
-        if last:
-            return np.inf
-        s, f = s_next, f_next
+    n_beams = tan_el.shape[0]
+    for q in range(n_beams):
+        out_s[q] = np.inf
+    f0 = oz - _height(ox, oy, z, x_min, y_max, inv_m, h, w)
+    if f0 <= 0.0:  # origin under the ground: every beam is blind
+        for q in range(n_beams):
+            out_s[q] = 0.0
+        return
+    step = 0.5 * m_per_px
+    n_steps = int(math.ceil(s_max / step))
+    bb = -f0 / vz  # ordinate of the section under the origin
+    beam = 0
+    a_prev = 0.0
+    for k in range(1, n_steps + 1):
+        a = k * step
+        for _ in range(4):  # Newton along v (v is within a few degrees of vertical)
+            px = ox + a * ux + bb * vx
+            py = oy + a * uy + bb * vy
+            g = oz + a * uz + bb * vz - _height(px, py, z, x_min, y_max, inv_m, h, w)
+            bb -= g / vz
+            if abs(g) < 1e-5:
+                break
+        while beam < n_beams and bb >= a * tan_el[beam]:
+            # Beam crosses between a_prev and a: refine on its ray.
+            ce = cos_el[beam]
+            se = tan_el[beam] * ce
+            dx = ce * ux + se * vx
+            dy = ce * uy + se * vy
+            dz = ce * uz + se * vz
+            lo = a_prev / ce
+            hi = a / ce
+            flo = oz + lo * dz - _height(ox + lo * dx, oy + lo * dy, z, x_min, y_max, inv_m, h, w)
+            fhi = oz + hi * dz - _height(ox + hi * dx, oy + hi * dy, z, x_min, y_max, inv_m, h, w)
+            if flo > 0.0 and fhi <= 0.0:
+                for _ in range(10):
+                    mid = 0.5 * (lo + hi)
+                    fm = oz + mid * dz - _height(ox + mid * dx, oy + mid * dy, z, x_min, y_max, inv_m, h, w)
+                    if fm > 0.0:
+                        lo, flo = mid, fm
+                    else:
+                        hi, fhi = mid, fm
+                out_s[beam] = lo + (hi - lo) * flo / (flo - fhi)
+            else:  # the section and the ray disagree by a Newton residual: take the bracket's end
+                out_s[beam] = hi
+            beam += 1
+        if beam == n_beams:
+            return
+        a_prev = a
 
 
 @numba.njit(cache=True, inline="always")
 def _uniform_hash(seed, k):
-    """A uniform in (0, 1) from (ray seed, object index): splitmix64, so draws are reproducible and independent."""
+    """A uniform in (0, 1) from (ray seed, object index) by splitmix64: reproducible, independent draws."""
     x = seed + np.uint64(k + 1) * np.uint64(0x9E3779B97F4A7C15)
     x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
     x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
@@ -194,7 +198,7 @@ def _hit_objects(
     cell_start, cell_items, cell_top, g_x0, g_y0, g_cell, g_nx, g_ny,
     o_kind, o_x, o_y, o_zg, o_tr, o_th, o_cc, o_cr, o_ch, o_ext,
 ):
-    """Nearest object hit closer than s_best, walking the object grid with a 2D DDA (Amanatides & Woo 1987)."""
+    """Nearest object hit closer than s_best: a 2D DDA through the object grid (Amanatides & Woo 1987)."""
     g_x1 = g_x0 + g_nx * g_cell
     g_y1 = g_y0 + g_ny * g_cell
     # Clip the ray's xy to the grid box: [t0, t1].
@@ -312,7 +316,7 @@ def _hit_objects(
 @numba.njit(cache=True, parallel=True)
 def _cast_scan(
     origins, rots, cos_el, sin_el, cos_az, sin_az, scan_seed, s_max,
-    z, x_min, y_max, m_per_px, tile_lip, tile_hmax, tile_cells,
+    z, x_min, y_max, m_per_px,
     cell_start, cell_items, cell_top, g_x0, g_y0, g_cell, g_nx, g_ny,
     o_kind, o_x, o_y, o_zg, o_tr, o_th, o_cc, o_cr, o_ch, o_ext,
     out_range, out_kind, out_obj,
@@ -321,21 +325,30 @@ def _cast_scan(
     n_cols = origins.shape[0]
     n_beams = cos_el.shape[0]
     have_objects = cell_items.shape[0] > 0
+    tan_el = sin_el / cos_el
     for j in numba.prange(n_cols):
         ox = origins[j, 0]
         oy = origins[j, 1]
         oz = origins[j, 2]
+        ux = rots[j, 0, 0] * cos_az[j] + rots[j, 0, 1] * sin_az[j]
+        uy = rots[j, 1, 0] * cos_az[j] + rots[j, 1, 1] * sin_az[j]
+        uz = rots[j, 2, 0] * cos_az[j] + rots[j, 2, 1] * sin_az[j]
+        vx = rots[j, 0, 2]
+        vy = rots[j, 1, 2]
+        vz = rots[j, 2, 2]
+        s_terr = np.empty(n_beams)
+        if vz > 0.2:
+            _terrain_column(ox, oy, oz, ux, uy, uz, vx, vy, vz, cos_el, tan_el, s_max, z, x_min, y_max,
+                            m_per_px, s_terr)
+        else:  # LiDAR on its side (vehicle rolled over): no terrain model for that
+            s_terr[:] = np.inf
         for b in range(n_beams):
-            lx = cos_el[b] * cos_az[j]
-            ly = cos_el[b] * sin_az[j]
-            lz = sin_el[b]
-            dx = rots[j, 0, 0] * lx + rots[j, 0, 1] * ly + rots[j, 0, 2] * lz
-            dy = rots[j, 1, 0] * lx + rots[j, 1, 1] * ly + rots[j, 1, 2] * lz
-            dz = rots[j, 2, 0] * lx + rots[j, 2, 1] * ly + rots[j, 2, 2] * lz
+            dx = cos_el[b] * ux + sin_el[b] * vx
+            dy = cos_el[b] * uy + sin_el[b] * vy
+            dz = cos_el[b] * uz + sin_el[b] * vz
             i = j * n_beams + b
-            s = _march_terrain(
-                ox, oy, oz, dx, dy, dz, s_max, z, x_min, y_max, m_per_px, tile_lip, tile_hmax, tile_cells)
-            kind = 1 if s < np.inf else 0
+            s = s_terr[b]
+            kind = 1 if s <= s_max else 0
             obj = -1
             if have_objects:
                 s, kind, obj = _hit_objects(
@@ -352,36 +365,10 @@ def _cast_scan(
 # ----------------------------------------------------------------------------------------------------------
 
 
-def _terrain_tiles(z: np.ndarray, m_per_px: float, tile_cells: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per tile of tile_cells^2 height cells: (slope bound, max height) over the tile and its 8 neighbours.
-
-    The bilinear surface's gradient in a cell is bounded by the largest edge difference along x and along y
-    divided by the cell size; the neighbourhood maximum makes the bounds valid for any step of at most one tile.
-    """
-    h, w = z.shape
-    ex = np.abs(np.diff(z, axis=1)) / m_per_px  # (h, w-1)
-    ey = np.abs(np.diff(z, axis=0)) / m_per_px  # (h-1, w)
-    gx = np.maximum(ex[:-1], ex[1:])  # per cell (h-1, w-1)
-    gy = np.maximum(ey[:, :-1], ey[:, 1:])
-    g = np.hypot(gx, gy)
-    nty, ntx = -(-(h - 1) // tile_cells), -(-(w - 1) // tile_cells)
-    pad_g = np.zeros((nty * tile_cells, ntx * tile_cells))
-    pad_g[: h - 1, : w - 1] = g
-    lip = pad_g.reshape(nty, tile_cells, ntx, tile_cells).max(axis=(1, 3))
-    # Heights: a tile's cells use the corner samples up to index (t+1)*tile_cells inclusive.
-    pad_z = np.full((nty * tile_cells + 1, ntx * tile_cells + 1), -np.inf)
-    pad_z[:h, :w] = z
-    zt = np.maximum.reduce([
-        pad_z[:-1, :-1].reshape(nty, tile_cells, ntx, tile_cells).max(axis=(1, 3)),
-        pad_z[1:, 1:].reshape(nty, tile_cells, ntx, tile_cells).max(axis=(1, 3)),
-    ])
-    lip = maximum_filter(lip, size=3, mode="nearest") * (1.0 + 1e-9) + 1e-9
-    zt = maximum_filter(zt, size=3, mode="nearest")
-    return np.ascontiguousarray(lip), np.ascontiguousarray(zt)
-
-
 def _object_grid(world: World, cell_m: float):
-    """CSR uniform grid over the objects' footprints: (cell_start (nx*ny+1,), items, cell_top (nx*ny,), x0, y0, nx, ny).
+    """CSR uniform grid over the objects' footprints.
+
+    Returns (cell_start (nx*ny+1,), items, cell_top (nx*ny,), x0, y0, nx, ny).
 
     Cell (ix, iy) spans x in [x0 + ix*cell, ...), y in [y0 + iy*cell, ...) (y grows north; row-major by iy).
     cell_top is the highest point of any object registered in the cell (-inf if empty).
@@ -460,7 +447,6 @@ class LidarSensor:
         if z.ndim != 2 or min(z.shape) < 2:
             raise ValueError(f"world.height_m must be a (H,W) grid with H,W >= 2, got shape {z.shape}")
         self._z = z
-        self._tile_lip, self._tile_hmax = _terrain_tiles(z, world.canvas.m_per_px, _TILE_CELLS)
 
         o = world.objects
         self._cell_start, self._cell_items, self._cell_top, gx0, gy0, gnx, gny = _object_grid(
@@ -472,11 +458,11 @@ class LidarSensor:
         ext[kinds == int(ObjectKind.BUSH)] = bush_extinction_per_m
         f8 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
         self._obj = (
-            kinds, f8(o.xy_map_m[:, 0]) if len(o) else np.zeros(0), f8(o.xy_map_m[:, 1]) if len(o) else np.zeros(0),
+            kinds, f8(o.xy_map_m.reshape(-1, 2)[:, 0]), f8(o.xy_map_m.reshape(-1, 2)[:, 1]),
             f8(o.ground_z_m), f8(o.trunk_radius_m), f8(o.trunk_height_m), f8(o.crown_center_height_m),
             f8(o.crown_radius_m), f8(o.crown_half_height_m), ext,
         )
-        log.debug("LidarSensor: %d objects in a %dx%d grid, max slope %.2f", len(o), gnx, gny, self._tile_lip.max())
+        log.debug("LidarSensor: %d objects in a %dx%d object grid", len(o), gnx, gny)
 
     @property
     def model(self) -> LidarModel:
@@ -489,13 +475,15 @@ class LidarSensor:
         """Exact (noise-free) ray cast of one revolution.
 
         T_map_lidar_cols: (C,4,4) LiDAR pose per column; foliage_seed: seed of the foliage depths (each ray
-        and object gets its own uniform from a splitmix64 hash of (seed, ray, object)). Returns (range_m (C,B) float64, inf = no surface within max range; kind (C,B) int8, HIT_*;
+        and object gets its own uniform from a splitmix64 hash of (seed, ray, object)).
+        Returns (range_m (C,B) float64, inf = no surface within max range; kind (C,B) int8, HIT_*;
         object (C,B) int32 index into world.objects, -1 for terrain/none).
         """
         C, B = self.cfg.azimuth_steps, self.cfg.beams
         T = np.asarray(T_map_lidar_cols, dtype=np.float64)
         if T.shape != (C, 4, 4):
-            raise ValueError(f"T_map_lidar_cols must have shape ({C}, 4, 4) (one pose per column), got {T.shape}")
+            raise ValueError(
+                f"T_map_lidar_cols must have shape ({C}, 4, 4) (one pose per column), got {T.shape}")
         origins = np.ascontiguousarray(T[:, :3, 3])
         rots = np.ascontiguousarray(T[:, :3, :3])
         out_range = np.empty(C * B)
@@ -503,8 +491,8 @@ class LidarSensor:
         out_obj = np.empty(C * B, dtype=np.int32)
         c = self.world.canvas
         _cast_scan(
-            origins, rots, self._cos_el, self._sin_el, self._cos_az, self._sin_az, np.uint64(foliage_seed), float(self.cfg.max_range_m),
-            self._z, float(c.x_min_m), float(c.y_max_m), float(c.m_per_px), self._tile_lip, self._tile_hmax, _TILE_CELLS,
+            origins, rots, self._cos_el, self._sin_el, self._cos_az, self._sin_az, np.uint64(foliage_seed),
+            float(self.cfg.max_range_m), self._z, float(c.x_min_m), float(c.y_max_m), float(c.m_per_px),
             self._cell_start, self._cell_items, self._cell_top, *self._grid, *self._obj,
             out_range, out_kind, out_obj,
         )
@@ -515,10 +503,11 @@ class LidarSensor:
 
         T_map_lidar_cols: (C,4,4) pose of the LiDAR in the map frame when column j fires (C = azimuth_steps);
         t_cols_s: (C,) increasing firing times (s); rng: all noise (range noise, dropout, foliage depths).
-        Returns a LidarScan: points (N,3) in the LiDAR frame of their own column, t_point_s (N,) their column's
-        time, ring (N,) beam index; ordered by column then beam; t_s = t_cols_s[-1] (end of the revolution).
+        Returns a LidarScan: points (N,3) in the LiDAR frame of their own column, t_point_s (N,) their
+        column's time, ring (N,) beam index; ordered by column then beam; t_s = t_cols_s[-1] (end of the
+        revolution).
         """
-        C, B = self.cfg.azimuth_steps, self.cfg.beams
+        C = self.cfg.azimuth_steps
         t = np.asarray(t_cols_s, dtype=np.float64)
         if t.shape != (C,):
             raise ValueError(f"t_cols_s must have shape ({C},) (one time per column), got {t.shape}")

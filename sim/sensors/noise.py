@@ -2,9 +2,9 @@
 
 Conventions (IEEE Std 952-1997 / Kalibr's IMU noise model, the one most VIO/LIO packages use):
 
-- A white-noise *density* sigma_c (unit/sqrt(Hz)) sampled at rate f gives per-sample std sigma_d = sigma_c * sqrt(f).
-- A bias random walk with density sigma_bc (unit/s/sqrt(Hz), i.e. unit*sqrt(Hz)/s... written "rw") advanced by dt
-  gets an increment of std sigma_bc * sqrt(dt) each step.
+- White noise of *density* sigma_c (unit/sqrt(Hz)) sampled at rate f has per-sample std sigma_c * sqrt(f).
+- A bias random walk of density sigma_b (unit/s/sqrt(Hz) = unit/sqrt(s)) advanced by dt seconds gets an
+  increment of std sigma_b * sqrt(dt).
 """
 
 from __future__ import annotations
@@ -24,8 +24,9 @@ def random_walk(
 ) -> np.ndarray:
     """A Wiener process sampled after each of M steps.
 
-    start: (D,) value before the first step; dt_s: (M,) step lengths in seconds (>= 0); rw_density: std of the
-    increment per sqrt(second). Returns (M,D): value after step k = start + sum_{i<=k} rw * sqrt(dt_i) * N(0,1).
+    start: (D,) value before the first step; dt_s: (M,) step lengths in seconds (>= 0); rw_density: std of
+    the increment per sqrt(second). Returns (M,D), the value after step k:
+    start + sum_{i<=k} rw_density * sqrt(dt_i) * N(0,1).
     """
     start = np.asarray(start, dtype=np.float64)
     dt_s = np.asarray(dt_s, dtype=np.float64)
