@@ -1,0 +1,411 @@
+"""Localization methods behind one interface (`LocalizationMethod`):
+
+- `SimiMapPose` (the paper): BEV road-similarity image (simimap.similarity.BevSimilarity) matched by NCC (eq.
+  3) against the global satellite road-similarity map inside a particle filter (eqs. 4-6), refined by path
+  matching against the planned route (§III-D-2).
+- `ColorMapPose` (the paper's ablation, §IV-C): the same filter, but the raw RGB BEV against the RGB
+  orthophoto.
+- `OdometryOnly` (the paper's FastLio column): the initial pose composed with the odometry increments.
+
+A method sees only sensor-derived inputs: the frame (never `frame.truth`), the shared odometry output and BEV
+image, and the map prior (satellite map, planned route, optional precomputed similarity map).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+import numpy as np
+from pydantic import Field
+
+from simimap.config import Config
+from simimap.geo import GeoRaster
+from simimap.matching import NccMatcher, ncc_dense
+from simimap.particle_filter import (
+    PF_CONFIGS,
+    ParticleFilter,
+    ParticleFilterConfig,
+    health_from_cov,
+)
+from simimap.path_matching import PathMatcher, PathMatchingConfig
+from simimap.types import (
+    BevImage,
+    Estimate,
+    Frame,
+    Health,
+    OdometryOutput,
+    Pose2,
+    pose2_from_matrix,
+    wrap_angle,
+)
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class MapPrior:
+    """What a method may know before driving: the satellite orthophoto (H,W,3) uint8, the planned route (N,2)
+    in map metres, and optionally the precomputed satellite road-similarity map (H,W) float32 on the same
+    canvas."""
+
+    satellite: GeoRaster
+    route_xy_map_m: np.ndarray
+    satellite_similarity: GeoRaster | None = None
+
+
+class NccConfig(Config):
+    method: Literal["fast", "reference"] = "fast"
+    yaw_bin_deg: float = Field(0.2, gt=0.0, le=5.0)  # fast NCC's yaw discretization
+    min_observed_fraction: float = Field(0.02, ge=0.0, le=1.0)  # skip the image update below this coverage
+
+
+class MethodConfig(Config):
+    """Configuration of the matching-based methods (shared by SimiMapPose and ColorMapPose)."""
+
+    seed: int = Field(0, ge=0)  # the particle filter's Generator
+    pf_preset: Literal["paper", "sharp"] = (
+        "paper"  # a named ParticleFilterConfig (particle_filter.PF_CONFIGS)
+    )
+    pf: ParticleFilterConfig | None = None  # explicit filter parameters (overrides pf_preset)
+    ncc: NccConfig = NccConfig()
+    path_matching: PathMatchingConfig = PathMatchingConfig()
+    init_from_gnss: bool = False  # on the first frame with a fix, start from it instead of the given pose
+    # coarse initial scan of the BEV against the map around the initial pose (0 = off: start from the pose)
+    init_scan_radius_m: float = Field(0.0, ge=0.0, le=200.0)
+    init_scan_yaw_deg: float = Field(2.0, ge=0.0, le=180.0)
+    init_scan_yaw_step_deg: float = Field(0.5, gt=0.0)
+    trajectory_window_m: float = Field(80.0, gt=0.0)  # odometry trajectory handed to BevSimilarity
+    lost_after_s: float = Field(5.0, gt=0.0)  # DEGRADED without image updates, LOST after this long
+    satellite_cache_dir: str | None = None  # cache for the satellite similarity map when the prior lacks it
+
+    def particle_filter(self) -> ParticleFilterConfig:
+        return self.pf if self.pf is not None else PF_CONFIGS[self.pf_preset]
+
+
+class LocalizationMethod(Protocol):
+    """One localization method. reset once, then step once per frame, in time order."""
+
+    name: str
+
+    def reset(self, init_pose_map: Pose2, t_s: float) -> None:
+        """Start from `init_pose_map` (map frame) at time t_s; the next step's odometry increment is applied
+        only if its stamp is later than t_s."""
+
+    def step(self, frame: Frame, odom: OdometryOutput, bev: BevImage | None) -> Estimate:
+        """Advance to frame.t_s with this frame's odometry and (optionally) BEV image."""
+
+    def pop_stage_seconds(self) -> dict[str, float]:
+        """Wall seconds spent per stage since the last call (and reset the counters)."""
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.acc: dict[str, float] = defaultdict(float)
+
+    def add(self, name: str, t0: float) -> None:
+        self.acc[name] += time.perf_counter() - t0
+
+    def pop(self) -> dict[str, float]:
+        out, self.acc = dict(self.acc), defaultdict(float)
+        return out
+
+
+def _propagate_cov(cov: np.ndarray, pose: Pose2, delta: Pose2, delta_cov: np.ndarray) -> np.ndarray:
+    """First-order covariance of pose ⊕ delta (3,3)."""
+    c, s = np.cos(pose.yaw_rad), np.sin(pose.yaw_rad)
+    F = np.array(
+        [[1.0, 0.0, -s * delta.x_m - c * delta.y_m], [0.0, 1.0, c * delta.x_m - s * delta.y_m], [0, 0, 1]]
+    )
+    G = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return F @ cov @ F.T + G @ np.asarray(delta_cov, float) @ G.T
+
+
+class OdometryOnly:
+    """LIO alone: the initial pose composed with every odometry increment (covariance propagated to first
+    order)."""
+
+    name = "odometry"
+
+    def __init__(self, prior: MapPrior | None = None, cfg: MethodConfig | None = None) -> None:
+        self._pose: Pose2 | None = None
+        self._cov = np.zeros((3, 3))
+        self._t_s = -np.inf
+        self._timer = _Timer()
+
+    def reset(self, init_pose_map: Pose2, t_s: float) -> None:
+        self._pose, self._cov, self._t_s = init_pose_map, np.zeros((3, 3)), float(t_s)
+
+    def step(self, frame: Frame, odom: OdometryOutput, bev: BevImage | None) -> Estimate:
+        if self._pose is None:
+            raise RuntimeError("OdometryOnly.step before reset(init_pose_map, t_s)")
+        t0 = time.perf_counter()
+        if odom.t_s > self._t_s:
+            self._cov = _propagate_cov(self._cov, self._pose, odom.delta, odom.delta_cov)
+            self._pose = self._pose.compose(odom.delta)
+            self._t_s = odom.t_s
+        self._timer.add("odometry_compose", t0)
+        return Estimate(frame.t_s, self._pose, self._cov.copy(), odom.health)
+
+    def pop_stage_seconds(self) -> dict[str, float]:
+        return self._timer.pop()
+
+
+class _MatchingMethod:
+    """Particle filter + NCC image matching + path matching; subclasses choose the image pair."""
+
+    name = "matching"
+
+    def __init__(self, prior: MapPrior, cfg: MethodConfig | None = None) -> None:
+        self.prior = prior
+        self.cfg = cfg or MethodConfig()
+        self.pf_cfg = self.cfg.particle_filter()
+        self._timer = _Timer()
+        self._matcher: NccMatcher | None = None
+        self.path_matcher = PathMatcher(np.asarray(prior.route_xy_map_m, float), self.cfg.path_matching)
+        self.pf: ParticleFilter | None = None
+
+    # -- subclass hooks --
+    def _map(self) -> GeoRaster:
+        raise NotImplementedError
+
+    def _image(self, bev: BevImage) -> np.ndarray:
+        """The BEV image to match, (H,W) or (H,W,C), vehicle-aligned like `bev`."""
+        raise NotImplementedError
+
+    # -- interface --
+    def reset(self, init_pose_map: Pose2, t_s: float) -> None:
+        self.pf = ParticleFilter(self.pf_cfg, np.random.default_rng(self.cfg.seed))
+        self.pf.reset(init_pose_map)
+        self._t_s = float(t_s)
+        self._t_last_image = float(t_s)
+        self._first = True
+        self._scanned = self.cfg.init_scan_radius_m <= 0
+        self._traj_odom: list[np.ndarray] = []
+        self._odom_pose: Pose2 | None = None
+        self.path_matcher.reset()
+        self._reset_extra()
+
+    def _reset_extra(self) -> None:
+        pass
+
+    def step(self, frame: Frame, odom: OdometryOutput, bev: BevImage | None) -> Estimate:
+        if self.pf is None:
+            raise RuntimeError(f"{type(self).__name__}.step before reset(init_pose_map, t_s)")
+        t0 = time.perf_counter()
+        if self._first and self.cfg.init_from_gnss and frame.gnss is not None:
+            xy = self.prior.satellite.geo.lonlat_to_map(np.array([[frame.gnss.lon_deg, frame.gnss.lat_deg]]))[
+                0
+            ]
+            self.pf.reset(Pose2(float(xy[0]), float(xy[1]), float(frame.gnss.yaw_enu_rad)))
+            log.info("%s: initialized from GNSS at (%.1f, %.1f)", self.name, xy[0], xy[1])
+        self._first = False
+        if odom.t_s > self._t_s:
+            self.pf.predict(odom.delta)  # eq. 4
+            self._t_s = odom.t_s
+        self._odom_pose = pose2_from_matrix(odom.T_odom_base)
+        self._push_trajectory(np.asarray(odom.T_odom_base[:2, 3], float))
+        self._timer.add("predict", t0)
+
+        if bev is not None:
+            self._correct(bev)
+        t1 = time.perf_counter()
+        pose, cov = self.pf.estimate()
+        if self.cfg.path_matching.enabled:
+            corr = self.path_matcher.update(frame.t_s, pose)
+            if corr is not None:
+                self.pf.set_particles(corr.apply_to_particles(self.pf.state.particles), self.pf.state.weights)
+                self.path_matcher.apply_to_history(corr)
+                pose, cov = self.pf.estimate()
+        self._timer.add("path_matching", t1)
+        health = health_from_cov(cov, self.pf_cfg)
+        if frame.t_s - self._t_last_image > self.cfg.lost_after_s:
+            health = Health.LOST
+        elif (
+            health is Health.OK
+            and (bev is None or not self.pf.last_informative)
+            and frame.t_s - self._t_last_image > 1.0
+        ):
+            health = Health.DEGRADED
+        return Estimate(frame.t_s, pose, cov, health)
+
+    def pop_stage_seconds(self) -> dict[str, float]:
+        return self._timer.pop()
+
+    # -- internals --
+    def _push_trajectory(self, xy: np.ndarray) -> None:
+        self._traj_odom.append(xy)
+        # keep the last trajectory_window_m of odometry path
+        if len(self._traj_odom) > 2:
+            pts = np.asarray(self._traj_odom)
+            seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+            tail = np.cumsum(seg[::-1])
+            keep = int(np.searchsorted(tail, self.cfg.trajectory_window_m)) + 2
+            if keep < len(self._traj_odom):
+                self._traj_odom = self._traj_odom[-keep:]
+
+    @property
+    def matcher(self) -> NccMatcher:
+        if self._matcher is None:
+            self._matcher = NccMatcher(self._map(), self.cfg.ncc.method, self.cfg.ncc.yaw_bin_deg)
+        return self._matcher
+
+    def _correct(self, bev: BevImage) -> None:
+        t0 = time.perf_counter()
+        image = self._image(bev)
+        self._timer.add("similarity", t0)
+        t0 = time.perf_counter()
+        observed = np.asarray(bev.observed, bool)
+        if observed.mean() < self.cfg.ncc.min_observed_fraction:
+            log.debug(
+                "%s: BEV at t=%.2f only %.1f%% observed, no image update",
+                self.name,
+                bev.t_s,
+                100 * observed.mean(),
+            )
+            return
+        # The BEV is centred on bev.center_odom; the particles are at the current odometry pose. Evaluate each
+        # particle's patch at particle ⊕ (current -> BEV centre), which is the identity when both coincide.
+        rel = self._odom_pose.between(bev.center_odom) if self._odom_pose is not None else Pose2(0, 0, 0)
+        matcher = self.matcher
+        if not self._scanned:
+            self._coarse_scan(image, observed, bev, rel)
+            self._scanned = True
+
+        def score(p: np.ndarray) -> np.ndarray:
+            return matcher.score(image, observed, _compose_all(p, rel), bev.m_per_px)
+
+        if self.pf.correct(score):  # eqs. 5-6
+            self._t_last_image = bev.t_s
+        self._timer.add("ncc_pf", t0)
+
+    def _coarse_scan(self, image: np.ndarray, observed: np.ndarray, bev: BevImage, rel: Pose2) -> None:
+        """Initialization without GNSS (§III-D-1): dense NCC around the prior, restart the filter at the
+        best."""
+        pose, _ = self.pf.estimate()
+        centre = Pose2(*_compose_all(pose.as_array()[None], rel)[0])
+        step = np.deg2rad(self.cfg.init_scan_yaw_step_deg)
+        half = np.deg2rad(self.cfg.init_scan_yaw_deg)
+        yaws = centre.yaw_rad + np.arange(-half, half + 1e-12, step)
+        radius_px = int(np.ceil(self.cfg.init_scan_radius_m / bev.m_per_px))
+        ncc, poses = ncc_dense(
+            self._map(), image, observed, np.array([centre.x_m, centre.y_m]), yaws, radius_px, bev.m_per_px
+        )
+        best = poses[np.unravel_index(int(np.argmax(ncc)), ncc.shape)]
+        best_base = Pose2(*best).compose(_inverse(rel))
+        log.info(
+            "%s: coarse scan moved the initial pose by %.1f m to (%.1f, %.1f), NCC %.3f",
+            self.name,
+            np.hypot(best_base.x_m - pose.x_m, best_base.y_m - pose.y_m),
+            best_base.x_m,
+            best_base.y_m,
+            float(ncc.max()),
+        )
+        self.pf.reset(best_base)
+
+
+def _inverse(p: Pose2) -> Pose2:
+    """p^-1: the d with p ⊕ d = identity."""
+    return p.between(Pose2(0.0, 0.0, 0.0))
+
+
+def _compose_all(poses: np.ndarray, rel: Pose2) -> np.ndarray:
+    """(N,3) poses ⊕ rel (rel in each pose's frame)."""
+    if rel.x_m == 0.0 and rel.y_m == 0.0 and rel.yaw_rad == 0.0:
+        return poses
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    out = np.empty_like(poses)
+    out[:, 0] = poses[:, 0] + c * rel.x_m - s * rel.y_m
+    out[:, 1] = poses[:, 1] + s * rel.x_m + c * rel.y_m
+    out[:, 2] = wrap_angle(poses[:, 2] + rel.yaw_rad)
+    return out
+
+
+class BevSimilarityLike(Protocol):
+    """What SimiMapPose needs of simimap.similarity.BevSimilarity."""
+
+    def update(self, bev: BevImage, trajectory_odom_xy: np.ndarray) -> np.ndarray:
+        """(H,W) float32 road similarity of the BEV, given the past trajectory (N,2) in the odometry frame."""
+
+    def reset(self) -> None:
+        """Forget the prototypes (a new run)."""
+
+
+class SimiMapPose(_MatchingMethod):
+    """The paper's method: BEV road similarity vs the satellite road-similarity map.
+
+    `bev_similarity`: an object with `update(bev, trajectory_odom_xy (N,2)) -> (H,W) float32`; default: a
+    simimap.similarity.BevSimilarity (imported here, lazily, so that `import simimap.methods` stays
+    torch-free).
+    """
+
+    name = "simimappose"
+
+    def __init__(
+        self,
+        prior: MapPrior,
+        cfg: MethodConfig | None = None,
+        bev_similarity: BevSimilarityLike | None = None,
+        bev_similarity_cfg=None,
+    ) -> None:
+        super().__init__(prior, cfg)
+        self._bev_similarity = bev_similarity
+        self._bev_similarity_cfg = bev_similarity_cfg
+        self._sat_sim = prior.satellite_similarity
+
+    @property
+    def bev_similarity(self):
+        if self._bev_similarity is None:
+            from simimap.similarity import BevSimilarity  # torch only when this method runs
+
+            self._bev_similarity = BevSimilarity(self._bev_similarity_cfg)
+        return self._bev_similarity
+
+    def _reset_extra(self) -> None:
+        if self._bev_similarity is not None:
+            self._bev_similarity.reset()
+
+    def _map(self) -> GeoRaster:
+        if self._sat_sim is None:
+            from simimap.similarity import satellite_similarity
+
+            log.info("simimappose: computing the satellite similarity map (the prior had none)")
+            self._sat_sim = satellite_similarity(
+                self.prior.satellite, self.prior.route_xy_map_m, None, self.cfg.satellite_cache_dir
+            )
+        return self._sat_sim
+
+    def _image(self, bev: BevImage) -> np.ndarray:
+        traj = np.asarray(self._traj_odom, dtype=np.float64).reshape(-1, 2)
+        return np.asarray(self.bev_similarity.update(bev, traj), dtype=np.float32)
+
+
+class ColorMapPose(_MatchingMethod):
+    """The paper's ablation: raw colour BEV (H,W,3) against the RGB satellite orthophoto, same filter."""
+
+    name = "colormappose"
+
+    def _map(self) -> GeoRaster:
+        return self.prior.satellite
+
+    def _image(self, bev: BevImage) -> np.ndarray:
+        return bev.pixels
+
+
+METHODS: dict[str, type] = {
+    "simimappose": SimiMapPose,
+    "colormappose": ColorMapPose,
+    "odometry": OdometryOnly,
+}
+
+
+def make_method(name: str, prior: MapPrior, cfg: MethodConfig | None = None) -> LocalizationMethod:
+    """The method called `name` (one of METHODS) over `prior`."""
+    try:
+        cls = METHODS[name]
+    except KeyError:
+        raise ValueError(f"unknown localization method {name!r}; choose one of {sorted(METHODS)}") from None
+    return cls(prior, cfg or MethodConfig())

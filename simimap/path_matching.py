@@ -1,0 +1,250 @@
+"""Global path alignment (paper §III-D-2): register the recent estimated trajectory to the planned path.
+
+Both are rendered as white curves of uniform pixel width on black (`render_polyline`) on one north-up canvas;
+for each rotation on a small grid (about the trajectory window's centroid) the trajectory image is correlated
+with the path image over all translations (FFT), and the (rotation, translation) with the largest overlap
+is the correction (with a sub-pixel parabolic refinement of the peak). Both images are slightly blurred so
+that the overlap decays smoothly with the offset rather than dropping to zero one line-width away.
+
+Degenerate geometry: along a straight segment the overlap does not change with a shift along the segment, so
+the translation along it is unobservable. The peak's curvature (Hessian of the overlap surface) tells: if the
+weaker principal curvature is below `degenerate_ratio` times the stronger one, only the translation component
+along the strong (cross-track) direction is applied.
+
+The matcher runs every `interval_s` seconds of estimates; a correction is applied only if it raises the
+overlap by `min_gain` over the uncorrected pose and stays inside the search window.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from pydantic import Field
+from scipy.spatial import cKDTree
+
+from simimap.config import Config
+from simimap.geo import MapCanvas
+from simimap.types import Pose2, wrap_angle
+
+log = logging.getLogger(__name__)
+
+
+class PathMatchingConfig(Config):
+    enabled: bool = True
+    interval_s: float = Field(2.0, gt=0.0)  # run every this many seconds (the paper: "fixed intervals")
+    window_m: float = Field(150.0, gt=5.0)  # length of recent estimated trajectory to align
+    min_window_m: float = Field(30.0, ge=0.0)  # do nothing until the trajectory is this long
+    m_per_px: float = Field(0.5, gt=0.01)  # rendering resolution
+    line_width_px: int = Field(4, ge=1, le=50)  # uniform curve width
+    blur_px: float = Field(2.0, ge=0.0)  # Gaussian sigma applied to both renderings
+    max_rotation_deg: float = Field(2.0, ge=0.0, le=45.0)
+    rotation_step_deg: float = Field(0.25, gt=0.0)
+    max_translation_m: float = Field(8.0, gt=0.0)
+    route_margin_m: float = Field(20.0, ge=0.0)  # route points within window + this are rendered
+    degenerate_ratio: float = Field(0.15, ge=0.0, le=1.0)
+    min_gain: float = Field(0.02, ge=0.0)  # relative overlap increase needed to apply a correction
+    gain: float = Field(1.0, gt=0.0, le=1.0)  # fraction of the found correction applied
+
+
+@dataclass(frozen=True)
+class PathCorrection:
+    """Rigid correction p' = R(dyaw) (p - center) + center + t, yaw' = yaw + dyaw (map frame, metres/rad)."""
+
+    dyaw_rad: float
+    center_xy_m: np.ndarray  # (2,)
+    t_xy_m: np.ndarray  # (2,)
+    score_before: float
+    score_after: float
+    degenerate: bool
+
+    def apply_xy(self, xy: np.ndarray) -> np.ndarray:
+        """(N,2) -> (N,2)."""
+        c, s = np.cos(self.dyaw_rad), np.sin(self.dyaw_rad)
+        d = np.asarray(xy, float) - self.center_xy_m
+        return (
+            np.stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]], axis=1)
+            + self.center_xy_m
+            + self.t_xy_m
+        )
+
+    def apply_to_particles(self, particles: np.ndarray) -> np.ndarray:
+        """(N,3) [x, y, yaw] -> (N,3) corrected copy."""
+        out = np.array(particles, dtype=np.float64, copy=True)
+        out[:, :2] = self.apply_xy(out[:, :2])
+        out[:, 2] = wrap_angle(out[:, 2] + self.dyaw_rad)
+        return out
+
+    def apply_to_pose(self, pose: Pose2) -> Pose2:
+        return Pose2.from_array(self.apply_to_particles(pose.as_array()[None])[0])
+
+
+def render_polyline(xy_m: np.ndarray, canvas: MapCanvas, width_px: int) -> np.ndarray:
+    """(H,W) float32 image: the polyline (N,2 map metres) drawn white (1.0) with `width_px` on black."""
+    img = np.zeros(canvas.shape, np.float32)
+    if len(xy_m) >= 2:
+        px = np.round(canvas.map_to_px(np.asarray(xy_m, float)) * 16).astype(np.int32)
+        cv2.polylines(img, [px.reshape(-1, 1, 2)], False, 1.0, int(width_px), cv2.LINE_8, 4)
+    return img
+
+
+def _trim_window(xy: np.ndarray, window_m: float) -> np.ndarray:
+    """The last `window_m` of arc length of a polyline (N,2)."""
+    if len(xy) < 2:
+        return xy
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    tail = np.concatenate([[0.0], np.cumsum(seg[::-1])])
+    n = int(np.searchsorted(tail, window_m)) + 1
+    return xy[-min(n, len(xy)) :]
+
+
+def _densify(xy: np.ndarray, step_m: float) -> np.ndarray:
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return xy[:1]
+    q = np.arange(0.0, s[-1], step_m)
+    return np.stack([np.interp(q, s, xy[:, 0]), np.interp(q, s, xy[:, 1])], axis=1)
+
+
+def _parabolic(a: float, b: float, c: float) -> float:
+    den = a - 2 * b + c
+    return 0.0 if abs(den) < 1e-12 else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
+
+
+def align_trajectory(
+    trajectory_xy_m: np.ndarray, route_xy_m: np.ndarray, cfg: PathMatchingConfig
+) -> PathCorrection:
+    """Rotation + translation that best overlay the trajectory (N,2) on the route (M,2), both map metres.
+
+    The route is rendered only near the trajectory. Returns the correction (possibly the identity).
+    """
+    traj = np.asarray(trajectory_xy_m, float)
+    route = np.asarray(route_xy_m, float)
+    if len(traj) < 2 or len(route) < 2:
+        raise ValueError(f"need at least 2 trajectory and 2 route points, got {len(traj)} and {len(route)}")
+    m = cfg.m_per_px
+    center = traj.mean(axis=0)
+    reach = float(np.max(np.linalg.norm(traj - center, axis=1)))
+    pad = (
+        cfg.max_translation_m
+        + reach * np.deg2rad(cfg.max_rotation_deg)
+        + 2 * cfg.line_width_px * m
+        + 3 * cfg.blur_px * m
+    )
+    canvas = MapCanvas.covering(traj.min(0) - pad, traj.max(0) + pad, m)
+    # the planned path near the window: points within the window's reach of a trajectory point
+    dense = _densify(route, m)
+    near = cKDTree(traj).query(dense, distance_upper_bound=cfg.max_translation_m + cfg.route_margin_m)[0]
+    keep = np.isfinite(near)
+    path_img = np.zeros(canvas.shape, np.float32)
+    # draw each contiguous run of kept points separately (a gap must not become a chord)
+    idx = np.nonzero(keep)[0]
+    if len(idx):
+        runs = np.split(idx, np.nonzero(np.diff(idx) > 1)[0] + 1)
+        for r in runs:
+            path_img = np.maximum(path_img, render_polyline(dense[r], canvas, cfg.line_width_px))
+    if cfg.blur_px > 0:
+        path_img = cv2.GaussianBlur(path_img, (0, 0), cfg.blur_px)
+    P = np.fft.rfft2(path_img)
+    h, w = canvas.shape
+    max_shift = int(np.ceil(cfg.max_translation_m / m))
+    steps = max(int(round(cfg.max_rotation_deg / cfg.rotation_step_deg)), 0)
+    rotations = np.deg2rad(cfg.rotation_step_deg) * np.arange(-steps, steps + 1)
+    best = (-np.inf, 0.0, 0, 0, None)
+    base_score = 0.0
+    for th in rotations:
+        c, s = np.cos(th), np.sin(th)
+        d = traj - center
+        rt = np.stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]], axis=1) + center
+        t_img = render_polyline(rt, canvas, cfg.line_width_px)
+        if cfg.blur_px > 0:
+            t_img = cv2.GaussianBlur(t_img, (0, 0), cfg.blur_px)
+        norm = float(np.sum(t_img * t_img)) + 1e-12
+        # corr[dr, dc] = sum_x path(x + (dr, dc)) * traj(x): the overlap after shifting the trajectory
+        # by (dr, dc)
+        corr = np.fft.irfft2(P * np.conj(np.fft.rfft2(t_img)), s=(h, w)) / norm
+        win = np.roll(np.roll(corr, max_shift, 0), max_shift, 1)[: 2 * max_shift + 1, : 2 * max_shift + 1]
+        if th == 0.0:
+            base_score = float(win[max_shift, max_shift])
+        k = int(np.argmax(win))
+        if win.flat[k] > best[0]:
+            best = (float(win.flat[k]), float(th), k // win.shape[1], k % win.shape[1], win)
+    score, th, i, j, win = best
+    identity = PathCorrection(0.0, center, np.zeros(2), base_score, base_score, False)
+    if not np.isfinite(score) or win is None:
+        return identity
+    n = win.shape[0]
+    on_edge = i in (0, n - 1) or j in (0, n - 1)
+    di = _parabolic(win[i - 1, j], win[i, j], win[i + 1, j]) if 0 < i < n - 1 else 0.0
+    dj = _parabolic(win[i, j - 1], win[i, j], win[i, j + 1]) if 0 < j < n - 1 else 0.0
+    dr, dc = (i + di - max_shift), (j + dj - max_shift)
+    t = np.array([dc * m, -dr * m])  # +col = east, +row = south
+    degenerate = False
+    if 0 < i < n - 1 and 0 < j < n - 1:
+        hrr = win[i + 1, j] - 2 * win[i, j] + win[i - 1, j]
+        hcc = win[i, j + 1] - 2 * win[i, j] + win[i, j - 1]
+        hrc = 0.25 * (win[i + 1, j + 1] - win[i + 1, j - 1] - win[i - 1, j + 1] + win[i - 1, j - 1])
+        # Hessian in map axes (x = col, y = -row)
+        H = -np.array([[hcc, -hrc], [-hrc, hrr]])
+        ev, evec = np.linalg.eigh(H)
+        if ev[1] > 0 and ev[0] < cfg.degenerate_ratio * ev[1]:
+            degenerate = True
+            strong = evec[:, 1]
+            t = strong * float(strong @ t)  # keep only the well-constrained (cross-track) component
+    if on_edge and not degenerate:
+        log.debug("path matching: peak on the search window's edge, no correction")
+        return identity
+    if score < base_score * (1.0 + cfg.min_gain):
+        return identity
+    return PathCorrection(float(th) * cfg.gain, center, t * cfg.gain, base_score, score, degenerate)
+
+
+class PathMatcher:
+    """Keeps the estimated trajectory and aligns its recent window to the planned route every interval_s."""
+
+    def __init__(self, route_xy_m: np.ndarray, cfg: PathMatchingConfig) -> None:
+        route = np.asarray(route_xy_m, float)
+        if route.ndim != 2 or route.shape[1] != 2 or len(route) < 2:
+            raise ValueError(f"planned route must be (N>=2, 2) map metres, got shape {route.shape}")
+        self.route = route
+        self.cfg = cfg
+        self.reset()
+
+    def reset(self) -> None:
+        self._t: list[float] = []
+        self._xy: list[np.ndarray] = []
+        self._t_last = -np.inf
+        self.corrections: list[PathCorrection] = []
+
+    def update(self, t_s: float, pose: Pose2) -> PathCorrection | None:
+        """Record the estimate; every interval_s return a non-identity correction (or None)."""
+        self._t.append(float(t_s))
+        self._xy.append(np.array([pose.x_m, pose.y_m]))
+        if self._t_last == -np.inf:
+            self._t_last = float(t_s)
+        if t_s - self._t_last < self.cfg.interval_s:
+            return None
+        self._t_last = float(t_s)
+        traj = _trim_window(np.asarray(self._xy), self.cfg.window_m)
+        if len(traj) < 3 or np.sum(np.linalg.norm(np.diff(traj, axis=0), axis=1)) < self.cfg.min_window_m:
+            return None
+        corr = align_trajectory(traj, self.route, self.cfg)
+        if corr.dyaw_rad == 0.0 and not np.any(corr.t_xy_m):
+            return None
+        self.corrections.append(corr)
+        log.debug(
+            "path matching at t=%.1f s: dyaw %.2f deg, t (%.2f, %.2f) m, degenerate %s",
+            t_s,
+            np.rad2deg(corr.dyaw_rad),
+            *corr.t_xy_m,
+            corr.degenerate,
+        )
+        return corr
+
+    def apply_to_history(self, corr: PathCorrection) -> None:
+        """Move the stored trajectory with the correction (so the next window does not re-count it)."""
+        if self._xy:
+            self._xy = list(corr.apply_xy(np.asarray(self._xy)))

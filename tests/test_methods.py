@@ -1,0 +1,209 @@
+"""Methods behind one interface, on a synthetic drive along a planned route: they run without touching truth,
+OdometryOnly reproduces dead reckoning exactly, and the matching methods beat it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from synthetic_maps import bev_from_map, rgb_map, trail_network
+
+from simimap.geo import GeoRaster
+from simimap.methods import (
+    METHODS,
+    ColorMapPose,
+    MapPrior,
+    MethodConfig,
+    OdometryOnly,
+    SimiMapPose,
+    make_method,
+)
+from simimap.metrics import localization_metrics
+from simimap.types import (
+    BevImage,
+    Frame,
+    Health,
+    ImuSamples,
+    OdometryOutput,
+    Pose2,
+    TruthState,
+    matrix_from_pose2,
+)
+
+TRAIL = np.array([150, 120, 90], np.float32)
+GRASS = np.array([60, 110, 50], np.float32)
+
+
+class ColourSimilarity:
+    """A hand-made road similarity for the tests: projection of the BEV colour onto the trail-grass axis."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def update(self, bev: BevImage, trajectory_odom_xy: np.ndarray) -> np.ndarray:
+        assert trajectory_odom_xy.ndim == 2 and trajectory_odom_xy.shape[1] == 2
+        self.calls += 1
+        d = TRAIL - GRASS
+        s = ((bev.pixels.astype(np.float32) - GRASS) @ d) / float(d @ d)
+        return (np.clip(s, 0, 1) * bev.observed).astype(np.float32)
+
+    def reset(self) -> None:
+        self.calls = 0
+
+
+class NoTruthFrame(Frame):
+    """A Frame whose truth raises when read: proves that a method never looks."""
+
+    def __getattribute__(self, name):
+        if name == "truth":
+            raise AssertionError("a localization method read frame.truth")
+        return super().__getattribute__(name)
+
+
+def _route(n: int = 320) -> np.ndarray:
+    s = np.arange(n) * 0.5
+    return np.column_stack([-60 + s * 0.75, 25 * np.sin(s / 30.0)])
+
+
+def _sequence(seed: int, frames: int, size_px: int = 201):
+    rng = np.random.default_rng(seed)
+    route = _route()
+    sim = trail_network(rng, size_m=220.0, n_trails=6, route=route)
+    rgb = rgb_map(sim, rng)
+    # truth drives along the route; odometry has a 3 % scale error and a small yaw-rate bias
+    poses = []
+    for i in range(frames + 1):
+        p, q = route[i], route[i + 1]
+        poses.append(Pose2(p[0], p[1], float(np.arctan2(*(q - p)[::-1]))))
+    odom_T = Pose2(0, 0, 0)
+    seq = []
+    for i in range(1, frames + 1):
+        d_true = poses[i - 1].between(poses[i])
+        d = Pose2(d_true.x_m * 1.03, d_true.y_m, d_true.yaw_rad + 0.0003)
+        odom_T = odom_T.compose(d)
+        pix, obs = bev_from_map(
+            rgb, poses[i].as_array(), size_px, 0.2, rng, hole_fraction=0.3, noise_std=0.02
+        )
+        bev = BevImage(i * 0.1, np.clip(pix, 0, 255).astype(np.uint8), obs, odom_T, 0.2)
+        odom = OdometryOutput(i * 0.1, matrix_from_pose2(odom_T), d, np.diag([1e-4, 1e-4, 1e-6]), Health.OK)
+        truth = TruthState(i * 0.1, matrix_from_pose2(poses[i]), np.zeros(3))
+        frame = NoTruthFrame(i, i * 0.1, None, (), ImuSamples.empty(), None, truth)
+        seq.append((frame, odom, bev, poses[i]))
+    prior = MapPrior(rgb, route, satellite_similarity=sim)
+    return prior, poses[0], seq
+
+
+@pytest.fixture(scope="module")
+def drive():
+    return _sequence(seed=11, frames=70)
+
+
+def _run(method, start: Pose2, seq, t0: float = 0.0):
+    method.reset(start, t0)
+    out = [method.step(f, o, b) for f, o, b, _ in seq]
+    est = np.array([e.pose.as_array() for e in out])
+    gt = np.array([p.as_array() for *_, p in seq])
+    return out, localization_metrics(np.array([e.t_s for e in out]), est, gt)
+
+
+def test_factory_names_and_errors(drive):
+    prior, *_ = drive
+    assert set(METHODS) == {"simimappose", "colormappose", "odometry"}
+    assert isinstance(make_method("odometry", prior), OdometryOnly)
+    assert isinstance(make_method("colormappose", prior), ColorMapPose)
+    with pytest.raises(ValueError, match="unknown localization method"):
+        make_method("fastlio", prior)
+    with pytest.raises(RuntimeError, match="reset"):
+        OdometryOnly().step(*drive[2][0][:3])
+
+
+def test_odometry_only_is_dead_reckoning(drive):
+    prior, start, seq = drive
+    off = Pose2(start.x_m + 2.0, start.y_m - 1.0, start.yaw_rad + 0.01)
+    out, m = _run(OdometryOnly(prior), off, seq)
+    p = off
+    for (_, odom, _, _), e in zip(seq, out, strict=True):
+        p = p.compose(odom.delta)
+        assert e.pose.as_array() == pytest.approx(p.as_array())
+    assert out[-1].cov_xy_yaw[0, 0] > out[0].cov_xy_yaw[0, 0] > 0
+    assert m["ate_m"] > 1.5
+
+
+def test_step_at_reset_time_does_not_apply_the_increment(drive):
+    prior, start, seq = drive
+    f, o, b, _ = seq[0]
+    m = OdometryOnly(prior)
+    m.reset(start, o.t_s)
+    assert m.step(f, o, b).pose == start
+
+
+@pytest.mark.parametrize("preset", ["paper", "sharp"])
+def test_simimappose_beats_odometry_without_truth(drive, preset):
+    prior, start, seq = drive
+    off = Pose2(start.x_m + 3.0, start.y_m - 2.0, start.yaw_rad + np.deg2rad(0.7))
+    _, m_odo = _run(OdometryOnly(prior), off, seq)
+    sim = ColourSimilarity()
+    method = SimiMapPose(prior, MethodConfig(pf_preset=preset, seed=1), bev_similarity=sim)
+    out, m = _run(method, off, seq)
+    assert sim.calls == len(seq)
+    assert all(e.health in (Health.OK, Health.DEGRADED) for e in out)
+    tail = np.mean(
+        [
+            np.hypot(e.pose.x_m - p.x_m, e.pose.y_m - p.y_m)
+            for e, (*_, p) in zip(out[-20:], seq[-20:], strict=True)
+        ]
+    )
+    assert tail < 1.0 and m["ate_m"] < 0.6 * m_odo["ate_m"], (m, m_odo)
+    stages = method.pop_stage_seconds()
+    assert {"predict", "similarity", "ncc_pf"} <= set(stages)
+    assert method.pop_stage_seconds() == {}
+
+
+def test_colormappose_runs_and_localizes(drive):
+    prior, start, seq = drive
+    off = Pose2(start.x_m + 3.0, start.y_m - 2.0, start.yaw_rad)
+    _, m_odo = _run(OdometryOnly(prior), off, seq)
+    out, m = _run(ColorMapPose(prior, MethodConfig(pf_preset="sharp")), off, seq)
+    assert m["ate_m"] < m_odo["ate_m"]
+
+
+def test_deterministic_given_seed(drive):
+    prior, start, seq = drive
+    a = _run(SimiMapPose(prior, MethodConfig(seed=3), bev_similarity=ColourSimilarity()), start, seq[:15])[0]
+    b = _run(SimiMapPose(prior, MethodConfig(seed=3), bev_similarity=ColourSimilarity()), start, seq[:15])[0]
+    assert [e.pose for e in a] == [e.pose for e in b]
+
+
+def test_coarse_scan_initialization(drive):
+    """Without GNSS, a dense scan around a poor prior (12 m off) finds the pose before the filter starts."""
+    prior, start, seq = drive
+    off = Pose2(start.x_m - 9.0, start.y_m + 8.0, start.yaw_rad + np.deg2rad(1.0))
+    cfg = MethodConfig(pf_preset="sharp", init_scan_radius_m=15.0, init_scan_yaw_deg=2.0)
+    out, _ = _run(SimiMapPose(prior, cfg, bev_similarity=ColourSimilarity()), off, seq[:10])
+    p = seq[9][3]
+    assert np.hypot(out[-1].pose.x_m - p.x_m, out[-1].pose.y_m - p.y_m) < 1.0
+
+
+def test_no_bev_means_prediction_only_and_degraded_then_lost(drive):
+    prior, start, seq = drive
+    method = SimiMapPose(prior, MethodConfig(), bev_similarity=ColourSimilarity())
+    method.reset(start, 0.0)
+    hs = [method.step(f, o, None).health for f, o, _, _ in seq]
+    assert hs[5] is Health.OK and Health.DEGRADED in hs and hs[-1] is Health.LOST
+
+
+def test_map_prior_similarity_is_used(drive):
+    prior, start, seq = drive
+    blank = GeoRaster(
+        np.zeros_like(prior.satellite_similarity.pixels), prior.satellite.canvas, prior.satellite.geo
+    )
+    method = SimiMapPose(
+        dataclasses.replace(prior, satellite_similarity=blank),
+        MethodConfig(),
+        bev_similarity=ColourSimilarity(),
+    )
+    method.reset(start, 0.0)
+    f, o, b, _ = seq[0]
+    method.step(f, o, b)
+    assert not method.pf.last_informative  # a blank map gives NCC 0 everywhere: no update
