@@ -20,8 +20,8 @@ import cv2
 import numpy as np
 
 from simimap.similarity.config import BevSimilarityConfig
-from simimap.similarity.features import FeatureExtractor
-from simimap.similarity.prototypes import OnlinePrototypes, polyline_pixels, sample_features
+from simimap.similarity.features import FeatureExtractor, resize_mask
+from simimap.similarity.prototypes import OnlinePrototypes, feature_mean, polyline_pixels, sample_features
 from simimap.types import BevImage, Pose2
 
 log = logging.getLogger(__name__)
@@ -108,26 +108,20 @@ class BevSimilarity:
 
     def _compute(self, bev: BevImage, trajectory_odom_xy: np.ndarray) -> np.ndarray:
         h, w = bev.observed.shape
-        scale = self.cfg.feature_scale
-        feats = self.extractor.features(bev.pixels, bev.observed, scale=scale)  # (F,h',w')
+        feats = self.extractor.features(bev.pixels, bev.observed, scale=self.cfg.feature_scale)  # (F,h',w')
         fh, fw = feats.shape[1:]
-        valid = bev.observed
-        if (fh, fw) != (h, w):
-            valid = cv2.resize(bev.observed.astype(np.uint8), (fw, fh), interpolation=cv2.INTER_AREA) > 0
-        if self.cfg.center_features and valid.any():
-            feats = feats - feats[:, valid].mean(axis=1)[:, None, None]
+        valid = resize_mask(bev.observed, (fh, fw))
+        center = feature_mean(feats, valid) if self.cfg.center_features else None
         px = trajectory_pixels(
             bev, trajectory_odom_xy, self.cfg.footprint_half_width_m, self.cfg.min_trajectory_age_m
         )
-        # full-res pixel centres -> reduced-res pixel centres
-        px_s = (px + 0.5) * np.array([fw / w, fh / h]) - 0.5
+        px_s = (px + 0.5) * np.array([fw / w, fh / h]) - 0.5  # full-res pixel centres -> reduced-res ones
         samples = sample_features(feats, px_s, valid)
         if len(samples):
-            self.prototypes.update(samples)
+            self.prototypes.update(samples if center is None else samples - center)
         else:
             log.debug("BEV at t=%.2f s: no observed trajectory pixels, prototypes unchanged", bev.t_s)
-        sim = self.prototypes.similarity(feats)
-        sim = sim * valid
+        sim = self.prototypes.similarity(feats, center)
         if (fh, fw) != (h, w):
             sim = cv2.resize(sim, (w, h), interpolation=cv2.INTER_LINEAR)
         return sim.astype(np.float32)

@@ -17,6 +17,7 @@ import logging
 from functools import lru_cache
 from pathlib import Path
 
+import cv2
 import numpy as np
 import tomllib
 import torch
@@ -130,19 +131,17 @@ class FeatureExtractor:
     def features(self, image: np.ndarray, mask: np.ndarray | None = None, scale: float = 1.0) -> np.ndarray:
         """(H,W,3) uint8 image -> (F,h,w) float32 features, F = 64 (paper: 500x500x64).
 
-        mask: (H,W) bool valid pixels (None = all). scale < 1 runs the network on a resized image
-        (h = round(H*scale)); the features then come at that reduced resolution (upsampling a 64-channel map
-        costs more than the callers need: they upsample the 1-channel similarity instead).
+        mask: (H,W) bool valid pixels (None = all). scale < 1 runs the network on the image resized to
+        (h, w) = scaled_shape((H, W), scale) (area averaging; the mask with `resize_mask`); the features then
+        come at that reduced resolution (upsampling a 64-channel map costs more than the callers need: they
+        upsample the 1-channel similarity instead).
         """
-        x = normalize_image(image, mask)
         h0, w0 = image.shape[:2]
-        if scale != 1.0:
-            h, w = max(1, round(h0 * scale)), max(1, round(w0 * scale))
-            xt = torch.from_numpy(x)[None]
-            x_t = F.interpolate(xt, size=(h, w), mode="bilinear", align_corners=False, antialias=True)
-        else:
-            h, w = h0, w0
-            x_t = torch.from_numpy(x)[None]
+        h, w = scaled_shape((h0, w0), scale)
+        if (h, w) != (h0, w0):
+            image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
+            mask = None if mask is None else resize_mask(mask, (h, w))
+        x_t = torch.from_numpy(normalize_image(image, mask))[None]
         f = self.cfg.downsample_factor
         ph, pw = (-h) % f, (-w) % f
         if ph or pw:
@@ -150,3 +149,16 @@ class FeatureExtractor:
         with torch.inference_mode():
             feats = self.model.encode_decode(x_t)[0, :, :h, :w]
         return np.ascontiguousarray(feats.numpy(), dtype=np.float32)
+
+
+def scaled_shape(shape_hw: tuple[int, int], scale: float) -> tuple[int, int]:
+    """(H, W) -> (round(H*scale), round(W*scale)), at least 1."""
+    return max(1, round(shape_hw[0] * scale)), max(1, round(shape_hw[1] * scale))
+
+
+def resize_mask(mask: np.ndarray, shape_hw: tuple[int, int]) -> np.ndarray:
+    """(H,W) bool -> (h,w) bool: a reduced pixel is valid when most of the area it covers is."""
+    if mask.shape == tuple(shape_hw):
+        return mask
+    m = cv2.resize(mask.astype(np.float32), (shape_hw[1], shape_hw[0]), interpolation=cv2.INTER_AREA)
+    return m > 0.5

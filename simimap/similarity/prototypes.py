@@ -114,22 +114,45 @@ class OnlinePrototypes:
             means, weights = self._merge_closest(means, weights)
         return means, weights
 
-    def similarity(self, features: np.ndarray) -> np.ndarray:
-        """(F,H,W) features -> (H,W) float32 road similarity in [0,1] (max cosine over prototypes, clipped).
-        Zero everywhere while there is no prototype yet."""
-        return road_similarity(features, self.vectors)
+    def similarity(self, features: np.ndarray, center: np.ndarray | None = None) -> np.ndarray:
+        """(F,H,W) features -> (H,W) float32 road similarity in [0,1] (max cosine over prototypes, clipped;
+        `center` (F,) is subtracted from the features first, see road_similarity). Zero everywhere while
+        there is no prototype yet."""
+        return road_similarity(features, self.vectors, center)
 
 
-def road_similarity(features: np.ndarray, prototypes: np.ndarray) -> np.ndarray:
-    """(F,H,W) features, (K,F) prototypes -> (H,W) float32 max_k cos(f(u), p_k), clipped to [0,1]."""
+def road_similarity(
+    features: np.ndarray, prototypes: np.ndarray, center: np.ndarray | None = None
+) -> np.ndarray:
+    """(F,H,W) features, (K,F) prototypes -> (H,W) float32 max_k cos(f(u) - c, p_k), clipped to [0,1].
+
+    center: (F,) vector subtracted from every feature first (None: none). It is applied algebraically,
+    <f-c, p> = <f,p> - <c,p> and |f-c|^2 = |f|^2 - 2<f,c> + |c|^2, so no centred copy of the map is made.
+    """
     f, h, w = features.shape
     if len(prototypes) == 0:
         return np.zeros((h, w), np.float32)
     flat = features.reshape(f, h * w)
-    dots = _unit(prototypes).astype(np.float32) @ flat  # (K, HW)
-    norms = np.sqrt(np.einsum("ij,ij->j", flat, flat)) + _EPS
-    sim = dots.max(axis=0) / norms
+    p = _unit(prototypes).astype(np.float32)
+    dots = p @ flat  # (K, HW)
+    sq = np.einsum("ij,ij->j", flat, flat)
+    if center is not None:
+        c = np.asarray(center, dtype=np.float32)
+        dots -= (p @ c)[:, None]
+        sq = np.maximum(sq - 2.0 * (c @ flat) + float(c @ c), 0.0)
+    sim = dots.max(axis=0) / (np.sqrt(sq) + _EPS)
     return np.clip(sim, 0.0, 1.0).reshape(h, w).astype(np.float32)
+
+
+def feature_mean(features: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """(F,H,W) features -> (F,) float32 mean over `valid` (H,W) bool pixels (all when None; zeros if none)."""
+    f = features.shape[0]
+    flat = features.reshape(f, -1)
+    if valid is None:
+        return flat.mean(axis=1).astype(np.float32)
+    v = valid.reshape(-1).astype(np.float32)
+    n = float(v.sum())
+    return (flat @ v / n).astype(np.float32) if n > 0 else np.zeros(f, np.float32)
 
 
 def polyline_pixels(colrow_px: np.ndarray, half_width_px: float, step_px: float = 1.0) -> np.ndarray:
@@ -148,18 +171,15 @@ def polyline_pixels(colrow_px: np.ndarray, half_width_px: float, step_px: float 
     keep = seg_len > 1e-9
     if not keep.any():
         return p[:1].copy()
-    pts, dirs = [], []
-    for a, d, length in zip(p[:-1][keep], seg[keep], seg_len[keep], strict=True):
-        n = max(1, int(np.ceil(length / step_px)))
-        t = np.arange(n)[:, None] / n
-        pts.append(a + t * d)
-        dirs.append(np.repeat((d / length)[None], n, axis=0))
-    pts.append(p[-1:])
-    dirs.append(dirs[-1][-1:])
-    c = np.vstack(pts)
-    normal = np.vstack(dirs)[:, ::-1] * np.array([-1.0, 1.0])
-    k = int(np.floor(half_width_px / step_px))
-    offsets = np.arange(-k, k + 1) * step_px
+    a, seg, seg_len = p[:-1][keep], seg[keep], seg_len[keep]
+    s0 = np.concatenate([[0.0], np.cumsum(seg_len)])
+    t = np.append(np.arange(0.0, s0[-1], step_px), s0[-1])  # arc length of the samples
+    k = np.clip(np.searchsorted(s0, t, side="right") - 1, 0, len(seg) - 1)  # segment of each sample
+    d = seg[k] / seg_len[k, None]
+    c = a[k] + d * (t - s0[k])[:, None]
+    normal = d[:, ::-1] * np.array([-1.0, 1.0])
+    n = int(np.floor(half_width_px / step_px))
+    offsets = np.arange(-n, n + 1) * step_px
     return (c[:, None, :] + offsets[None, :, None] * normal[:, None, :]).reshape(-1, 2)
 
 

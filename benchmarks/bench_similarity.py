@@ -1,0 +1,242 @@
+"""Road-similarity quality and cost against the simulator's truth (issue 6, paper Fig. 8 / Table II).
+
+For a scene (default: the packaged default scene, a world the shipped weights never saw in training):
+
+- satellite: the global satellite road-similarity map along the planned route (satellite_similarity), scored
+  by ROC-AUC against the true trail mask over the route corridor (pixels within `--corridor-m` of the route);
+- BEV: at `--locations` points along the route, a 500x500, 0.2 m/px BEV-like image of the drive-time ground
+  (render_ground: summer, autumn, winter by day in RGB, and night IR), with the past 100 m of route as the
+  driven trajectory; BevSimilarity on it, scored against the true trail mask of the same canvas.
+
+Baselines in RGB colour space (what ColorMapPose matches in): the negative Euclidean RGB distance to
+(a) the satellite's road colour (the mean satellite colour on the route near the location: what matching raw
+BEV colours against the satellite map relies on) and (b) the image's own road colour (mean colour under the
+driven trajectory: the best a colour-only per-image road detector can do).
+
+Writes `similarity_auc.md` (table), `similarity_auc.json`, `fig8_loc*.png` (paper Fig. 8 layout: satellite
+patch, BEV per season and night; below each, its similarity image) into --out, and prints the table.
+
+    python benchmarks/bench_similarity.py --out results/similarity [--scene default] [--locations 6]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sim.scenario import Season, TimeOfDay, load_scenario  # noqa: E402
+from sim.world.appearance import render_ground  # noqa: E402
+from sim.world.generate import generate_world  # noqa: E402
+from sim.world.landcover import trail_mask  # noqa: E402
+from sim.world.orthophoto import satellite_map  # noqa: E402
+from simimap.geo import GeoRaster, MapCanvas  # noqa: E402
+from simimap.similarity.config import BevSimilarityConfig, SatSimilarityConfig  # noqa: E402
+from simimap.similarity.prototypes import polyline_pixels  # noqa: E402
+from simimap.similarity.quality import roc_auc  # noqa: E402
+from simimap.types import BevImage, Modality, Pose2  # noqa: E402
+
+log = logging.getLogger("bench_similarity")
+
+BEV_CONDITIONS = (
+    ("summer", Season.SUMMER, TimeOfDay.DAY, Modality.RGB),
+    ("autumn", Season.AUTUMN, TimeOfDay.DAY, Modality.RGB),
+    ("winter", Season.WINTER, TimeOfDay.DAY, Modality.RGB),
+    ("night IR", Season.SUMMER, TimeOfDay.NIGHT, Modality.IR),
+)
+
+
+def _colour_score(img: np.ndarray, ref_rgb: np.ndarray) -> np.ndarray:
+    """-||rgb - ref|| (higher = closer to the road colour)."""
+    return -np.linalg.norm(img.astype(np.float32) - ref_rgb.astype(np.float32), axis=-1)
+
+
+def _mean_colour_at(img: np.ndarray, colrow: np.ndarray) -> np.ndarray:
+    cr = np.rint(colrow).astype(int)
+    h, w = img.shape[:2]
+    ok = (cr[:, 0] >= 0) & (cr[:, 0] < w) & (cr[:, 1] >= 0) & (cr[:, 1] < h)
+    cr = cr[ok]
+    return img[cr[:, 1], cr[:, 0]].reshape(-1, 3).astype(np.float64).mean(axis=0)
+
+
+def _corridor(canvas: MapCanvas, route_xy: np.ndarray, radius_m: float) -> np.ndarray:
+    m = np.zeros(canvas.shape, np.uint8)
+    px = np.rint(canvas.map_to_px(route_xy) * 16).astype(np.int32)
+    cv2.polylines(m, [px.reshape(-1, 1, 2)], False, 1, int(2 * radius_m / canvas.m_per_px), cv2.LINE_8, 4)
+    return m.astype(bool)
+
+
+def _to_rgb_vis(sim: np.ndarray) -> np.ndarray:
+    v = cv2.applyColorMap(np.clip(sim * 255, 0, 255).astype(np.uint8), cv2.COLORMAP_JET)
+    return cv2.cvtColor(v, cv2.COLOR_BGR2RGB)
+
+
+def _label(img: np.ndarray, text: str) -> np.ndarray:
+    out = img.copy()
+    cv2.putText(out, text, (8, 28), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (0, 0, 0), 4, cv2.LINE_AA)
+    cv2.putText(out, text, (8, 28), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (255, 255, 255), 2, cv2.LINE_AA)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", default="default")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--locations", type=int, default=6)
+    ap.add_argument("--corridor-m", type=float, default=40.0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--weights", default=None, help="weights .pt (default: the shipped ones)")
+    ap.add_argument(
+        "--bev-scale", type=float, default=None, help="override BevSimilarityConfig.feature_scale"
+    )
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    import torch
+
+    torch.set_num_threads(args.threads)
+    from simimap.similarity.bev_similarity import BevSimilarity
+    from simimap.similarity.features import FeatureExtractor
+    from simimap.similarity.satmap import compute_satellite_similarity
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    scenario = load_scenario(args.scene)
+    world = generate_world(scenario)
+    route = world.route_xy_map_m
+    route_len_km = float(np.linalg.norm(np.diff(route, axis=0), axis=1).sum()) / 1000
+    extractor = FeatureExtractor(args.weights)
+    results: dict = {
+        "scene": scenario.name,
+        "seed": scenario.seed,
+        "weights_sha256": extractor.weights_sha256,
+        "locations": args.locations,
+        "threads": args.threads,
+    }
+
+    # ---- satellite map
+    t0 = time.perf_counter()
+    sat = satellite_map(world)
+    t_render = time.perf_counter() - t0
+    sat_cfg = SatSimilarityConfig(weights_path=args.weights)
+    t0 = time.perf_counter()
+    sat_sim = GeoRaster(compute_satellite_similarity(sat, route, sat_cfg, extractor), sat.canvas, sat.geo)
+    t_sat = time.perf_counter() - t0
+    sat_truth = trail_mask(world, sat.canvas)
+    corridor = _corridor(sat.canvas, route, args.corridor_m)
+    route_px_sat = polyline_pixels(sat.canvas.map_to_px(route), 0.6 / sat.canvas.m_per_px)
+    sat_road_rgb_global = _mean_colour_at(sat.pixels, route_px_sat)
+    results["satellite"] = {
+        "similarity_auc": roc_auc(sat_sim.pixels, sat_truth, corridor),
+        "rgb_sat_road_auc": roc_auc(_colour_score(sat.pixels, sat_road_rgb_global), sat_truth, corridor),
+        "map_px": list(sat.canvas.shape),
+        "route_km": route_len_km,
+        "render_s": t_render,
+        "similarity_s": t_sat,
+        "similarity_s_per_km": t_sat / route_len_km,
+    }
+    results["satellite"]["rgb_own_road_auc"] = results["satellite"]["rgb_sat_road_auc"]
+    log.info("satellite: %s", results["satellite"])
+
+    # ---- BEV-like renders along the route
+    bev_cfg = BevSimilarityConfig(weights_path=args.weights)
+    if args.bev_scale is not None:
+        bev_cfg = bev_cfg.model_copy(update={"feature_scale": args.bev_scale})
+    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(route, axis=0), axis=1))])
+    stations = np.linspace(120.0, cum[-1] - 60.0, args.locations)
+    per: dict[str, dict[str, list[float]]] = {
+        c[0]: {"sim": [], "rgb_sat": [], "rgb_own": []} for c in BEV_CONDITIONS
+    }
+    bev_ms: list[float] = []
+    yy, xx = np.mgrid[0:500, 0:500]
+    disk = (xx - 249.5) ** 2 + (yy - 249.5) ** 2 <= 250.0**2  # LiDAR-like round footprint of the BEV
+    for li, s_m in enumerate(stations):
+        i = int(np.searchsorted(cum, s_m))
+        centre = route[i]
+        canvas = MapCanvas.around(centre, 500, 0.2)
+        truth = trail_mask(world, canvas)
+        # north-up BEV: a vehicle yaw of +90 deg (facing north) makes BevImage's image-up the map's north
+        pose = Pose2(float(centre[0]), float(centre[1]), np.pi / 2)
+        past = route[(cum >= s_m - 100.0) & (cum <= s_m)]
+        sat_patch = sat.pixels[_window(sat.canvas, canvas)]
+        sat_sim_patch = sat_sim.pixels[_window(sat.canvas, canvas)]
+        sat_road_rgb = _mean_colour_at(sat_patch, polyline_pixels(canvas.map_to_px(past), 3.0))
+        row_imgs = [_label(sat_patch, "satellite")]
+        row_sims = [_to_rgb_vis(sat_sim_patch)]
+        for name, season, tod, modality in BEV_CONDITIONS:
+            img = render_ground(world, canvas, season, tod, modality)
+            img = np.where(disk[..., None], img, 0).astype(np.uint8)
+            bev = BevImage(0.0, img, disk, pose, 0.2)
+            bs = BevSimilarity(bev_cfg, extractor)
+            t0 = time.perf_counter()
+            sim = bs.update(bev, past)
+            bev_ms.append(1000 * (time.perf_counter() - t0))
+            own = _mean_colour_at(img, polyline_pixels(bev.odom_to_px(past), 3.0))
+            per[name]["sim"].append(roc_auc(sim, truth, disk))
+            per[name]["rgb_sat"].append(roc_auc(_colour_score(img, sat_road_rgb), truth, disk))
+            per[name]["rgb_own"].append(roc_auc(_colour_score(img, own), truth, disk))
+            row_imgs.append(_label(img, name))
+            row_sims.append(_to_rgb_vis(sim))
+        fig = np.vstack([np.hstack(row_imgs), np.hstack(row_sims)])
+        cv2.imwrite(str(args.out / f"fig8_loc{li}.png"), cv2.cvtColor(fig, cv2.COLOR_RGB2BGR))
+        log.info("location %d (%.0f m): %s", li, s_m, {k: round(v["sim"][-1], 3) for k, v in per.items()})
+    for name, d in per.items():
+        results[name] = {
+            "similarity_auc": float(np.mean(d["sim"])),
+            "similarity_auc_min": float(np.min(d["sim"])),
+            "rgb_sat_road_auc": float(np.mean(d["rgb_sat"])),
+            "rgb_own_road_auc": float(np.mean(d["rgb_own"])),
+        }
+    results["bev_ms_per_frame"] = float(np.median(bev_ms))
+    results["bev_cfg"] = bev_cfg.model_dump(mode="json")
+    results["sat_cfg"] = sat_cfg.model_dump(mode="json")
+    table = _table(results)
+    (args.out / "similarity_auc.md").write_text(table, encoding="utf-8")
+    (args.out / "similarity_auc.json").write_text(json.dumps(results, indent=2), encoding="utf-8")
+    print(table)
+    return 0
+
+
+def _window(big: MapCanvas, small: MapCanvas) -> tuple[slice, slice]:
+    c0, r0 = np.rint(big.map_to_px(np.array([small.x_min_m, small.y_max_m])) + 0.5).astype(int)
+    if c0 < 0 or r0 < 0 or c0 + small.width_px > big.width_px or r0 + small.height_px > big.height_px:
+        raise ValueError("BEV canvas reaches outside the satellite map; use locations farther from the ends")
+    return slice(r0, r0 + small.height_px), slice(c0, c0 + small.width_px)
+
+
+def _table(r: dict) -> str:
+    lines = [
+        f"Road-similarity ROC-AUC vs the true trail mask — scene `{r['scene']}` (seed {r['seed']}), "
+        f"{r['locations']} BEV locations, weights {r['weights_sha256'][:12]}",
+        "",
+        "| condition | similarity space | RGB: dist. to satellite road colour "
+        "| RGB: dist. to own road colour |",
+        "|---|---|---|---|",
+    ]
+    for name in ["satellite"] + [c[0] for c in BEV_CONDITIONS]:
+        d = r[name]
+        lines.append(
+            f"| {name} | {d['similarity_auc']:.3f} | {d['rgb_sat_road_auc']:.3f} | "
+            f"{d['rgb_own_road_auc']:.3f} |"
+        )
+    s = r["satellite"]
+    lines += [
+        "",
+        f"Satellite similarity map: {s['map_px'][1]}x{s['map_px'][0]} px, route {s['route_km']:.2f} km, "
+        f"{s['similarity_s']:.1f} s ({s['similarity_s_per_km']:.1f} s/km) on {r['threads']} threads. "
+        f"BEV similarity (500x500, feature_scale {r['bev_cfg']['feature_scale']}, network every frame): "
+        f"{r['bev_ms_per_frame']:.0f} ms/frame (median).",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
