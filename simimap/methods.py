@@ -32,6 +32,7 @@ from simimap.particle_filter import (
     health_from_cov,
 )
 from simimap.path_matching import PathMatcher, PathMatchingConfig
+from simimap.similarity.config import BevSimilarityConfig, SatSimilarityConfig  # torch-free
 from simimap.types import (
     BevImage,
     Estimate,
@@ -81,6 +82,8 @@ class MethodConfig(Config):
     trajectory_window_m: float = Field(80.0, gt=0.0)  # odometry trajectory handed to BevSimilarity
     lost_after_s: float = Field(5.0, gt=0.0)  # DEGRADED without image updates, LOST after this long
     satellite_cache_dir: str | None = None  # cache for the satellite similarity map when the prior lacks it
+    bev_similarity: BevSimilarityConfig = BevSimilarityConfig()  # SimiMapPose's BEV road similarity
+    sat_similarity: SatSimilarityConfig = SatSimilarityConfig()  # used only when the prior has no map
 
     def particle_filter(self) -> ParticleFilterConfig:
         return self.pf if self.pf is not None else PF_CONFIGS[self.pf_preset]
@@ -338,8 +341,9 @@ class SimiMapPose(_MatchingMethod):
     """The paper's method: BEV road similarity vs the satellite road-similarity map.
 
     `bev_similarity`: an object with `update(bev, trajectory_odom_xy (N,2)) -> (H,W) float32`; default: a
-    simimap.similarity.BevSimilarity (imported here, lazily, so that `import simimap.methods` stays
-    torch-free).
+    simimap.similarity.BevSimilarity(cfg.bev_similarity), imported here, lazily, so that `import
+    simimap.methods` stays torch-free. Without `prior.satellite_similarity` the map is computed (and cached
+    in cfg.satellite_cache_dir) on first use.
     """
 
     name = "simimappose"
@@ -349,19 +353,17 @@ class SimiMapPose(_MatchingMethod):
         prior: MapPrior,
         cfg: MethodConfig | None = None,
         bev_similarity: BevSimilarityLike | None = None,
-        bev_similarity_cfg=None,
     ) -> None:
         super().__init__(prior, cfg)
         self._bev_similarity = bev_similarity
-        self._bev_similarity_cfg = bev_similarity_cfg
         self._sat_sim = prior.satellite_similarity
 
     @property
-    def bev_similarity(self):
+    def bev_similarity(self) -> BevSimilarityLike:
         if self._bev_similarity is None:
             from simimap.similarity import BevSimilarity  # torch only when this method runs
 
-            self._bev_similarity = BevSimilarity(self._bev_similarity_cfg)
+            self._bev_similarity = BevSimilarity(self.cfg.bev_similarity)
         return self._bev_similarity
 
     def _reset_extra(self) -> None:
@@ -374,7 +376,10 @@ class SimiMapPose(_MatchingMethod):
 
             log.info("simimappose: computing the satellite similarity map (the prior had none)")
             self._sat_sim = satellite_similarity(
-                self.prior.satellite, self.prior.route_xy_map_m, None, self.cfg.satellite_cache_dir
+                self.prior.satellite,
+                self.prior.route_xy_map_m,
+                self.cfg.sat_similarity,
+                self.cfg.satellite_cache_dir,
             )
         return self._sat_sim
 

@@ -47,6 +47,7 @@ class PathMatchingConfig(Config):
     degenerate_ratio: float = Field(0.15, ge=0.0, le=1.0)
     min_gain: float = Field(0.02, ge=0.0)  # relative overlap increase needed to apply a correction
     gain: float = Field(1.0, gt=0.0, le=1.0)  # fraction of the found correction applied
+    tie_tolerance: float = Field(0.003, ge=0.0)  # shifts scoring within this fraction of the best are ties
 
 
 @dataclass(frozen=True)
@@ -82,12 +83,19 @@ class PathCorrection:
 
 
 def render_polyline(xy_m: np.ndarray, canvas: MapCanvas, width_px: int) -> np.ndarray:
-    """(H,W) float32 image: the polyline (N,2 map metres) drawn white (1.0) with `width_px` on black."""
-    img = np.zeros(canvas.shape, np.float32)
+    """(H,W) float32 image: the polyline (N,2 map metres) drawn white (1.0) on black, `width_px` pixels wide.
+
+    The width is uniform over slopes: a 1-pixel centre line, then every pixel whose distance to it is
+    below width_px / 2 (Euclidean distance transform); OpenCV's thick lines come out wider than asked.
+    """
+    line = np.zeros(canvas.shape, np.uint8)
     if len(xy_m) >= 2:
         px = np.round(canvas.map_to_px(np.asarray(xy_m, float)) * 16).astype(np.int32)
-        cv2.polylines(img, [px.reshape(-1, 1, 2)], False, 1.0, int(width_px), cv2.LINE_8, 4)
-    return img
+        cv2.polylines(line, [px.reshape(-1, 1, 2)], False, 1, 1, cv2.LINE_8, 4)
+    if width_px <= 1 or not line.any():
+        return line.astype(np.float32)
+    dist = cv2.distanceTransform(1 - line, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return (dist < width_px / 2.0).astype(np.float32)
 
 
 def _trim_window(xy: np.ndarray, window_m: float) -> np.ndarray:
@@ -177,6 +185,10 @@ def align_trajectory(
     if not np.isfinite(score) or win is None:
         return identity
     n = win.shape[0]
+    # Among (nearly) equally good shifts - a ridge along a straight segment - take the smallest: a shift the
+    # geometry cannot tell apart from zero is not applied.
+    near = np.argwhere(win >= score - cfg.tie_tolerance * abs(score))
+    i, j = near[np.argmin(np.sum((near - max_shift) ** 2, axis=1))]
     on_edge = i in (0, n - 1) or j in (0, n - 1)
     di = _parabolic(win[i - 1, j], win[i, j], win[i + 1, j]) if 0 < i < n - 1 else 0.0
     dj = _parabolic(win[i, j - 1], win[i, j], win[i, j + 1]) if 0 < j < n - 1 else 0.0

@@ -79,3 +79,26 @@ def test_bad_inputs():
         localization_metrics(np.zeros(2), np.zeros((2, 3)), np.zeros((3, 3)))
     with pytest.raises(ValueError, match="no time steps"):
         localization_metrics(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
+
+
+def test_tum_round_trip_and_plot(tmp_path):
+    from simimap.trajectory import plot_trajectories, read_tum, write_tum
+
+    t = np.array([0.0, 0.1, 0.2])
+    p = np.array([[1.0, 2.0, 0.0], [1.5, 2.1, np.pi / 2], [2.0, 2.2, -3.0]])
+    path = write_tum(tmp_path / "est.tum", t, p)
+    first = path.read_text().splitlines()[1].split()
+    assert len(first) == 8 and float(first[6]) == pytest.approx(0.0) and float(first[7]) == pytest.approx(1.0)
+    tr = read_tum(path)
+    np.testing.assert_allclose(tr.t_s, t)
+    np.testing.assert_allclose(tr.xy_yaw(), p, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(tr.quat_xyzw, axis=1), 1.0, atol=1e-8)
+    (tmp_path / "bad.tum").write_text("0 1 2 3\n")
+    with pytest.raises(ValueError, match="8 columns"):
+        read_tum(tmp_path / "bad.tum")
+    with pytest.raises(ValueError, match="one time per pose"):
+        write_tum(tmp_path / "x.tum", t[:2], p)
+    png = plot_trajectories(
+        tmp_path / "traj.png", p[:, :2], {"simimappose": p[:, :2] + 0.1}, p[:, :2] - 0.1, route_xy=p[:, :2]
+    )
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,0 +1,99 @@
+"""Path matching (§III-D-2): recovers a known rotation + translation of a curved path; on a straight segment
+it corrects only the cross-track offset; the matcher's schedule and its effect on particles."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from simimap.geo import MapCanvas
+from simimap.path_matching import (
+    PathCorrection,
+    PathMatcher,
+    PathMatchingConfig,
+    align_trajectory,
+    render_polyline,
+)
+from simimap.types import Pose2
+
+
+def _curvy_route() -> np.ndarray:
+    s = np.arange(0.0, 400.0, 1.0)
+    return np.column_stack([s, 30.0 * np.sin(s / 40.0) + 10.0 * np.cos(s / 23.0)])
+
+
+def _rigid(xy: np.ndarray, dyaw: float, center: np.ndarray, t: np.ndarray) -> np.ndarray:
+    return PathCorrection(dyaw, center, t, 0, 0, False).apply_xy(xy)
+
+
+def test_render_uniform_width_white_on_black():
+    canvas = MapCanvas.around(np.zeros(2), 100, 0.5)
+    img = render_polyline(np.array([[-20.0, 0.25], [20.0, 0.25]]), canvas, 5)  # along a row of pixel centres
+    diag = render_polyline(np.array([[-20.0, -20.0], [20.0, 20.0]]), canvas, 5)
+    assert diag.sum() / (40 * np.sqrt(2) / 0.5) == pytest.approx(5.0, rel=0.1)  # same width on a diagonal
+    assert img.max() == 1.0 and set(np.unique(img)) <= {0.0, 1.0}
+    widths = img[:, 20:80].sum(axis=0)
+    assert np.all(widths == 5)  # uniform width
+
+
+def test_recovers_known_rotation_and_translation_of_a_curved_path():
+    route = _curvy_route()
+    truth = route[100:260]  # 160 m of driving on the route
+    rng = np.random.default_rng(0)
+    err_yaw, err_t = np.deg2rad(1.2), np.array([3.0, -2.2])
+    est = _rigid(truth, err_yaw, truth.mean(0), err_t) + rng.normal(0, 0.1, truth.shape)
+    cfg = PathMatchingConfig(window_m=200.0)
+    corr = align_trajectory(est, route, cfg)
+    assert corr.score_after > corr.score_before
+    assert not corr.degenerate
+    fixed = corr.apply_xy(est)
+    before = np.linalg.norm(est - truth, axis=1).mean()
+    after = np.linalg.norm(fixed - truth, axis=1).mean()
+    assert before > 3.0 and after < 0.5, (before, after)
+    assert corr.dyaw_rad == pytest.approx(-err_yaw, abs=np.deg2rad(0.3))
+
+
+def test_straight_segment_only_cross_track():
+    route = np.column_stack([np.arange(0.0, 300.0, 1.0), np.zeros(300)])  # straight east
+    truth = route[100:220]
+    est = truth + [6.0, 2.0]  # 6 m along-track (unobservable) and 2 m cross-track
+    corr = align_trajectory(est, route, PathMatchingConfig(max_rotation_deg=1.0))
+    assert corr.degenerate
+    assert corr.t_xy_m[1] == pytest.approx(-2.0, abs=0.3)  # cross-track removed
+    assert abs(corr.t_xy_m[0]) < 0.3  # along-track left alone, not guessed
+
+
+def test_identity_when_already_aligned():
+    route = _curvy_route()
+    corr = align_trajectory(route[50:200], route, PathMatchingConfig())
+    assert abs(corr.dyaw_rad) < np.deg2rad(0.3) and np.linalg.norm(corr.t_xy_m) < 0.3
+
+
+def test_matcher_interval_and_particle_correction():
+    route = _curvy_route()
+    cfg = PathMatchingConfig(interval_s=2.0, window_m=120.0, min_window_m=30.0)
+    pm = PathMatcher(route, cfg)
+    got = []
+    for i in range(0, 200):  # 0.5 m per 0.1 s step along the route, estimate 2 m north of it
+        s = 60.0 + 0.5 * i
+        x = s
+        y = np.interp(s, route[:, 0], route[:, 1]) + 2.0
+        c = pm.update(i * 0.1, Pose2(x, y, 0.0))
+        if c is not None:
+            got.append((i, c))
+            pm.apply_to_history(c)
+    assert got, "path matching never corrected a 2 m offset"
+    first_i, first = got[0]
+    assert first_i % 20 == 0 and first_i * 0.5 >= 30.0  # on the 2 s schedule, after 30 m of trajectory
+    assert first.t_xy_m[1] == pytest.approx(-2.0, abs=0.5)
+    particles = np.array([[100.0, 5.0, 0.1], [101.0, 6.0, 0.2]])
+    moved = first.apply_to_particles(particles)
+    np.testing.assert_allclose(moved[:, 2] - particles[:, 2], first.dyaw_rad, atol=1e-12)
+    np.testing.assert_allclose(np.diff(moved[:, :2], axis=0), np.diff(particles[:, :2], axis=0), atol=0.05)
+
+
+def test_bad_inputs():
+    with pytest.raises(ValueError, match="planned route"):
+        PathMatcher(np.zeros((1, 2)), PathMatchingConfig())
+    with pytest.raises(ValueError, match="at least 2"):
+        align_trajectory(np.zeros((1, 2)), _curvy_route(), PathMatchingConfig())
