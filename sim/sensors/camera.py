@@ -1,0 +1,119 @@
+"""The UGV's 3 RGB + 3 IR cameras, rendered offscreen with mujoco.Renderer (EGL).
+
+Calibration (`CameraRig.models`, simimap.types.CameraModel): K from the image width and horizontal field of view
+(square pixels, principal point at the image centre in OpenCV's pixel convention) and T_base_cam in OpenCV axes;
+MuJoCo's camera `fovy` is set from the same pinhole (sim.world.build.camera_intrinsics), so projecting a 3D point
+with K and T_base_cam lands on the pixel the renderer drew.
+
+IR cameras render the scene's thermal materials (emissive, lights off: the image is the thermal texture, as a
+radiometric camera sees emitted, not reflected, radiation); RGB cameras see the sun by day and only the UGV's
+lights at night. EGL contexts belong to the thread that made them (DESIGN.md), so the renderer is made lazily,
+one per thread.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import mujoco
+import numpy as np
+
+from sim.scenario import CameraConfig
+from sim.ugv import constants as C
+from sim.world.build import Scene, camera_intrinsics, camera_pose_base
+from simimap.types import CameraImage, CameraModel, Modality
+
+log = logging.getLogger(__name__)
+
+IR_FOG_GREY = (0.08, 0.08, 0.08)  # distant ground in the IR image fades to this (cold atmosphere / sky)
+
+
+def camera_models(cfg: CameraConfig, names: tuple[str, ...] = C.CAMERAS) -> tuple[CameraModel, ...]:
+    """Calibration of the named cameras (constants.CAMERAS order by default)."""
+    K, _ = camera_intrinsics(cfg)
+    out = []
+    for name in names:
+        modality = Modality.IR if name in C.IR_CAMERAS else Modality.RGB
+        side = name.split("_", 1)[1]
+        T = camera_pose_base(cfg, C.CAMERA_SIDES.index(side), modality)
+        out.append(CameraModel(name=name, modality=modality, width_px=cfg.width_px, height_px=cfg.height_px,
+                               K=K.copy(), T_base_cam=T, rate_hz=cfg.rate_hz))
+    return tuple(out)
+
+
+class CameraRig:
+    """Renders the scene's cameras. One rig per Scene; renderers are made lazily, per thread."""
+
+    def __init__(self, scene: Scene, cfg: CameraConfig, names: tuple[str, ...] = C.CAMERAS) -> None:
+        self.scene = scene
+        self.cfg = cfg
+        self.models = camera_models(cfg, names)
+        self._cam_ids = {}
+        for cm in self.models:
+            i = mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_CAMERA, cm.name)
+            if i < 0:
+                raise ValueError(f"the scene has no camera {cm.name!r}; known: {C.CAMERAS}")
+            self._cam_ids[cm.name] = i
+        self._hfov = np.deg2rad(cfg.hfov_deg)
+        self._local = threading.local()
+        self.option = mujoco.MjvOption()
+        self.option.geomgroup[:] = 0
+        self.option.geomgroup[C.GROUP_VEHICLE] = 1
+        self.option.geomgroup[C.GROUP_VISIBLE] = 1
+        self.option.sitegroup[:] = 0
+        self.option.flags[mujoco.mjtVisFlag.mjVIS_LIGHT] = 0
+
+    def _renderer(self, modality: Modality) -> mujoco.Renderer:
+        rs = getattr(self._local, "renderers", None)
+        if rs is None:
+            rs = self._local.renderers = {}
+        r = rs.get(modality)
+        if r is None:
+            m = self.scene.model
+            fog = m.vis.rgba.fog.copy()
+            if modality is Modality.IR:
+                # The GL context copies the fog colour when it is made: the IR context fades distant ground
+                # into a cold (dark) haze, as the sky is cold in thermal IR; RGB fades into the sky's horizon.
+                m.vis.rgba.fog[:3] = IR_FOG_GREY
+            try:
+                r = mujoco.Renderer(m, self.cfg.height_px, self.cfg.width_px, max_geom=20000)
+            finally:
+                m.vis.rgba.fog[:] = fog
+            rs[modality] = r
+        return r
+
+    def close(self) -> None:
+        """Free this thread's renderers (GL contexts)."""
+        for r in (getattr(self._local, "renderers", None) or {}).values():
+            r.close()
+        self._local.renderers = {}
+
+    def render_one(self, data: mujoco.MjData, name: str) -> np.ndarray:
+        """(H,W,3) uint8 image of one camera at the state in `data` (kinematics must be current)."""
+        cm = next(c for c in self.models if c.name == name)
+        cid = self._cam_ids[name]
+        pos = data.cam_xpos[cid]
+        fwd = -data.cam_xmat[cid].reshape(3, 3)[:, 2]  # MuJoCo cameras look along -z
+        self.scene.prepare_render(pos, fwd, self._hfov, cm.modality)
+        r = self._renderer(cm.modality)
+        r.update_scene(data, camera=cid, scene_option=self.option)
+        scn = r.scene
+        scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        scn.flags[mujoco.mjtRndFlag.mjRND_FOG] = 1
+        scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        if cm.modality is Modality.IR:
+            scn.nlight = 0  # emissive thermal materials only: no reflected light
+            scn.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0  # the sky is cold: black background
+        else:
+            scn.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 1
+        px = r.render()
+        if cm.modality is Modality.IR:
+            grey = px.mean(axis=2).astype(np.uint8)
+            px = np.repeat(grey[..., None], 3, axis=2)
+        return px
+
+    def render(self, data: mujoco.MjData, t_s: float, names: tuple[str, ...] | None = None) -> tuple[CameraImage, ...]:
+        """Images of the named cameras (all by default), stamped t_s."""
+        names = names or tuple(c.name for c in self.models)
+        return tuple(CameraImage(t_s=float(t_s), camera=n, pixels=self.render_one(data, n)) for n in names)

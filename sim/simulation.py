@@ -1,0 +1,324 @@
+"""The simulation loop: World + MuJoCo scene + UGV + sensors -> a stream of simimap.types.Frame.
+
+`Simulation.step_frame()` advances one LiDAR period. Physics runs at a small fixed timestep (an integer
+fraction of the IMU period, at most `max_physics_dt_s`); each sensor samples at its own rate from the true
+kinematics recorded at the physics substeps:
+
+- LiDAR (rolling): the LiDAR pose at each azimuth column's firing time, interpolated between substeps
+  (linear position, spherical-linear rotation), is handed to `sim.sensors.lidar.LidarSensor.scan`.
+- IMU: at each IMU instant, the IMU site's orientation, angular velocity (IMU frame) and linear acceleration
+  (map frame, no gravity; the mean over the last IMU period from the site's velocity difference, as a real
+  IMU's anti-alias filter averages) go to `sim.sensors.imu.ImuModel.measure`.
+- GNSS at its rate from the true base pose (`sim.sensors.gnss.GnssModel`), cameras at theirs
+  (`sim.sensors.camera.CameraRig`), skipped if `sensors.cameras_enabled` is False.
+
+All randomness comes from numpy Generators spawned from the seed (one per sensor), so the same scenario and
+seed give the same frames. The vehicle is driven by the pure-pursuit route follower unless a command
+(steer_rad, speed_m_s) is passed. The run is `done` when the route end is reached, the scenario's duration is
+over, or the vehicle is stuck or rolled over (`failure` says which; stepping a done simulation raises).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import mujoco
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from sim.control import FollowerOutput, RouteFollower
+from sim.scenario import Scenario
+from sim.ugv import constants as C
+from sim.ugv.drive import UgvDrive
+from sim.world.build import Scene, SceneConfig, build_scene, lidar_pose_base
+from sim.world.model import World
+from simimap.config import Config
+from simimap.types import CameraImage, Frame, ImuSamples, SensorRig, TruthState
+
+log = logging.getLogger(__name__)
+
+
+class SimulationConfig(Config):
+    max_physics_dt_s: float = 0.0025
+    control_period_s: float = 0.01  # route follower and cruise loop rate (100 Hz)
+    settle_s: float = 0.6  # the vehicle settles on its suspension (brakes on) before t = 0
+    spawn_drop_m: float = 0.05  # start this far above the resting height
+    stuck_after_s: float = 12.0  # commanded to move but slower than stuck_speed for this long -> stuck
+    stuck_speed_m_s: float = 0.3
+    rollover_tilt_deg: float = 55.0  # base z axis this far from vertical -> rolled over
+
+
+class SimulationError(RuntimeError):
+    """The simulation cannot go on (vehicle stuck or rolled over, or stepped after done)."""
+
+
+class Simulation:
+    """One simulated drive of a scenario. See the module docstring.
+
+    scenario: the validated scenario; world: a prebuilt World (default: `generate_world(scenario)`);
+    seed: sensor-noise seed (default: scenario.seed).
+    """
+
+    def __init__(self, scenario: Scenario, world: World | None = None, seed: int | None = None,
+                 cfg: SimulationConfig | None = None, scene_cfg: SceneConfig | None = None) -> None:
+        from sim.sensors.gnss import GnssModel
+        from sim.sensors.lidar import LidarSensor
+
+        self.scenario = scenario
+        self.cfg = cfg or SimulationConfig()
+        if world is None:
+            from sim.world.generate import generate_world
+
+            world = generate_world(scenario)
+        self.world = world
+        self.scene: Scene = build_scene(world, scenario.drive.season, scenario.drive.time_of_day, scene_cfg)
+        self.model = self.scene.model
+        s = scenario.sensors
+        self._lidar_period = 1.0 / s.lidar.rate_hz
+        self._imu_period = 1.0 / s.imu.rate_hz
+        k = int(np.ceil(self._imu_period / self.cfg.max_physics_dt_s - 1e-9))
+        self.model.opt.timestep = self._imu_period / k
+        self.dt = float(self.model.opt.timestep)
+        self.data = mujoco.MjData(self.model)
+        self.drive = UgvDrive(self.model)
+        g = self.drive.geometry
+        self.follower = RouteFollower(world.route_xy_map_m, scenario.drive.speed_m_s, g.wheelbase_m,
+                                      g.rear_axle_x_m, g.max_steer_rad)
+        self.lidar = LidarSensor(world, s.lidar, lidar_pose_base(s.lidar))
+        self.gnss = GnssModel(s.gnss, s.gnss_outages, world.geo)
+        self.cameras = None
+        if s.cameras_enabled:
+            from sim.sensors.camera import CameraRig
+
+            self.cameras = CameraRig(self.scene, s.camera)
+        m = self.model
+        self._base = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, C.BASE_BODY)
+        self._lidar_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, C.LIDAR_SITE)
+        self._imu_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, C.IMU_SITE)
+        T_base_imu = np.eye(4)
+        T_base_imu[:3, 3] = m.site_pos[self._imu_site]
+        self._rig = SensorRig(
+            lidar=self.lidar.model,
+            cameras=self.cameras.models if self.cameras else (),
+            T_base_imu=T_base_imu, imu_rate_hz=s.imu.rate_hz,
+        )
+        self.reset(seed)
+
+    # --- public API ----------------------------------------------------------------------------------------
+    @property
+    def rig(self) -> SensorRig:
+        return self._rig
+
+    @property
+    def done(self) -> bool:
+        return self._done
+
+    @property
+    def failure(self) -> str | None:
+        """None, or why the run ended early ("stuck ...", "rolled over ...")."""
+        return self._failure
+
+    @property
+    def truth(self) -> TruthState:
+        """The exact base pose and velocity now."""
+        return TruthState(t_s=self.t_s, T_map_base=self._T_map_base(), v_map_m_s=self.data.qvel[0:3].copy())
+
+    @property
+    def t_s(self) -> float:
+        return float(self.data.time - self._t0)
+
+    @property
+    def progress_m(self) -> float:
+        return self.follower.progress_m
+
+    @property
+    def cross_track_m(self) -> float:
+        """Signed distance of the base origin from the route at the last control step (+ = left)."""
+        return self._last_ctrl.cross_track_m if self._last_ctrl else 0.0
+
+    def reset(self, seed: int | None = None) -> None:
+        """Put the vehicle at the route start (at rest on its suspension) and restart every sensor stream."""
+        from sim.sensors.imu import ImuModel
+
+        seed = self.scenario.seed if seed is None else int(seed)
+        ss = np.random.SeedSequence(seed)
+        lidar_ss, imu_ss, gnss_ss = ss.spawn(3)
+        self._rng_lidar = np.random.default_rng(lidar_ss)
+        self._rng_gnss = np.random.default_rng(gnss_ss)
+        self.imu = ImuModel(self.scenario.sensors.imu, np.random.default_rng(imu_ss))
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        route = self.world.route_xy_map_m
+        self.follower.reset(0.0)
+        yaw = self.follower.heading_at(2.0)
+        start = route[0]
+        self.scene.recenter_terrain(d, start, force=True)
+        # rest height: lowest base z with all four wheels above the ground
+        g = self.drive.geometry
+        c, s = np.cos(yaw), np.sin(yaw)
+        corners = np.array([[g.wheelbase_m / 2, g.track_m / 2], [g.wheelbase_m / 2, -g.track_m / 2],
+                            [-g.wheelbase_m / 2, g.track_m / 2], [-g.wheelbase_m / 2, -g.track_m / 2]])
+        xy = start + corners @ np.array([[c, s], [-s, c]])
+        z = float(np.max(self.world.height_at(xy))) + self.cfg.spawn_drop_m
+        d.qpos[0:3] = [start[0], start[1], z]
+        d.qpos[3:7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+        d.qvel[:] = 0.0
+        mujoco.mj_forward(m, d)
+        self.drive.reset()
+        # settle with brakes on, before the clock starts
+        n_settle = int(round(self.cfg.settle_s / self.dt))
+        for _ in range(n_settle):
+            self.drive.apply(d, 0.0, 0.0, self.dt)
+            mujoco.mj_step(m, d)
+        mujoco.mj_forward(m, d)
+        self._t0 = float(d.time)
+        self._index = 0
+        self._done = False
+        self._failure: str | None = None
+        self._last_ctrl: FollowerOutput | None = None
+        self._next_ctrl_t = 0.0
+        self._ctrl = (0.0, 0.0)
+        self._slow_since: float | None = None
+        self._imu_next = 1
+        self._cam_next = 1  # first camera image and GNSS fix at the end of the first period
+        self._gnss_next = 1
+        self._v_imu_prev = self._site_velocity(self._imu_site)[1]
+        self._check_warnings()
+
+    def step_frame(self, command: tuple[float, float] | None = None) -> Frame:
+        """Advance one LiDAR period and return what the sensors saw.
+
+        command: (steer_rad, speed_m_s) for the drive (held over the period), or None for the route follower.
+        Raises SimulationError if the simulation is already done.
+        """
+        if self._done:
+            raise SimulationError(
+                f"the simulation is done ({self._failure or 'route end reached'}); call reset() to start again")
+        m, d = self.model, self.data
+        s = self.scenario.sensors
+        t_start = self._index * self._lidar_period
+        t_end = (self._index + 1) * self._lidar_period
+        n_sub = int(round((t_end - self.t_s) / self.dt))
+        times = np.empty(n_sub + 1)
+        pos = np.empty((n_sub + 1, 3))
+        rot = np.empty((n_sub + 1, 3, 3))
+        imu_t, imu_R, imu_w, imu_a = [], [], [], []
+        images: list[CameraImage] = []
+        gnss = None
+        cam_period = 1.0 / s.camera.rate_hz
+        gnss_period = 1.0 / s.gnss.rate_hz
+        eps = 0.25 * self.dt
+        for k in range(n_sub + 1):
+            t = self.t_s
+            times[k] = t
+            pos[k] = d.site_xpos[self._lidar_site]
+            rot[k] = d.site_xmat[self._lidar_site].reshape(3, 3)
+            if self._imu_next * self._imu_period <= t + eps and k > 0:
+                w_imu, v_map = self._site_velocity(self._imu_site, local_angular=True)
+                imu_t.append(self._imu_next * self._imu_period)
+                imu_R.append(d.site_xmat[self._imu_site].reshape(3, 3).copy())
+                imu_w.append(w_imu)
+                imu_a.append((v_map - self._v_imu_prev) / self._imu_period)
+                self._v_imu_prev = v_map
+                self._imu_next += 1
+            if self.cameras is not None and self._cam_next * cam_period <= t + eps and t > t_start + eps:
+                images.extend(self.cameras.render(d, self._cam_next * cam_period))
+                self._cam_next += 1
+            if self._gnss_next * gnss_period <= t + eps and t > t_start + eps:
+                gnss = self.gnss.measure(self._gnss_next * gnss_period, self._T_map_base(), self._rng_gnss)
+                self._gnss_next += 1
+            if k == n_sub:
+                break
+            if t >= self._next_ctrl_t - eps:
+                self._control(command)
+                self._next_ctrl_t += self.cfg.control_period_s
+            self.drive.apply(d, self._ctrl[0], self._ctrl[1], self.dt)
+            mujoco.mj_step2(m, d)
+            mujoco.mj_step1(m, d)
+        self.scene.recenter_terrain(d, d.qpos[0:2])
+        self._check_warnings()
+        scan = self._lidar_scan(times, pos, rot, t_start, t_end)
+        imu = (self.imu.measure(np.array(imu_t), np.array(imu_R), np.array(imu_w), np.array(imu_a))
+               if imu_t else ImuSamples.empty())
+        frame = Frame(index=self._index, t_s=float(t_end), scan=scan, images=tuple(images), imu=imu, gnss=gnss,
+                      truth=self.truth)
+        self._index += 1
+        self._check_end()
+        return frame
+
+    # --- internals -----------------------------------------------------------------------------------------
+    def _T_map_base(self) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = self.data.xmat[self._base].reshape(3, 3)
+        T[:3, 3] = self.data.xpos[self._base]
+        return T
+
+    def _site_velocity(self, site: int, local_angular: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """(angular (3,), linear (3,)) velocity of a site: angular in the site frame if local_angular else map,
+        linear in the map frame."""
+        v = np.zeros(6)
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, site, v, 0)
+        w_map, lin = v[:3].copy(), v[3:].copy()
+        if local_angular:
+            w_map = self.data.site_xmat[site].reshape(3, 3).T @ w_map
+        return w_map, lin
+
+    def _control(self, command: tuple[float, float] | None) -> None:
+        d = self.data
+        T = self._T_map_base()
+        yaw = float(np.arctan2(T[1, 0], T[0, 0]))
+        v = self.drive.forward_speed(d)
+        out = self.follower.update(T[:2, 3], yaw, v)
+        self._last_ctrl = out
+        if command is None:
+            self._ctrl = (out.steer_rad, out.speed_m_s)
+        else:
+            steer, speed = command
+            if not (np.isfinite(steer) and np.isfinite(speed)):
+                raise ValueError(f"command must be finite (steer_rad, speed_m_s), got {command}")
+            self._ctrl = (float(steer), float(speed))
+        # stuck detection: commanded to move, not moving
+        if abs(self._ctrl[1]) > 0.5 and abs(v) < self.cfg.stuck_speed_m_s:
+            if self._slow_since is None:
+                self._slow_since = self.t_s
+        else:
+            self._slow_since = None
+
+    def _check_warnings(self) -> None:
+        d = self.data
+        if not np.all(np.isfinite(d.qpos)) or not np.all(np.isfinite(d.qvel)):
+            raise SimulationError(f"physics diverged (NaN/inf state) at t = {self.t_s:.3f} s")
+        bad = [mujoco.mjtWarning(i).name for i in range(len(d.warning)) if d.warning[i].number > 0]
+        if bad:
+            log.warning("MuJoCo warnings at t = %.2f s: %s", self.t_s, bad)
+            for i in range(len(d.warning)):
+                d.warning[i].number = 0
+
+    def _check_end(self) -> None:
+        R = self.data.xmat[self._base].reshape(3, 3)
+        tilt = np.degrees(np.arccos(np.clip(R[2, 2], -1.0, 1.0)))
+        if tilt > self.cfg.rollover_tilt_deg:
+            self._finish(f"rolled over (tilt {tilt:.0f} deg) at {self.progress_m:.0f} m, t = {self.t_s:.1f} s")
+        elif self._slow_since is not None and self.t_s - self._slow_since > self.cfg.stuck_after_s:
+            self._finish(f"stuck at {self.progress_m:.0f} m of {self.follower.length_m:.0f} m, t = {self.t_s:.1f} s")
+        elif self._last_ctrl is not None and self._last_ctrl.done:
+            self._done = True
+            log.info("route end reached: %.0f m in %.1f s", self.progress_m, self.t_s)
+        elif self.scenario.drive.max_duration_s is not None and self.t_s >= self.scenario.drive.max_duration_s:
+            self._done = True
+
+    def _finish(self, why: str) -> None:
+        self._done = True
+        self._failure = why
+        log.error("simulation ended early: %s", why)
+
+    def _lidar_scan(self, times: np.ndarray, pos: np.ndarray, rot: np.ndarray, t_start: float, t_end: float):
+        C_cols = self.scenario.sensors.lidar.azimuth_steps
+        t_cols = t_start + (np.arange(C_cols) + 1.0) * (t_end - t_start) / C_cols
+        tc = np.clip(t_cols, times[0], times[-1])
+        T = np.zeros((C_cols, 4, 4))
+        T[:, 3, 3] = 1.0
+        for i in range(3):
+            T[:, i, 3] = np.interp(tc, times, pos[:, i])
+        T[:, :3, :3] = Slerp(times, Rotation.from_matrix(rot))(tc).as_matrix()
+        return self.lidar.scan(T, t_cols, self._rng_lidar)

@@ -1,0 +1,172 @@
+"""The MuJoCo scene of a World: compiles, steps cleanly, physics terrain = world heights, textures in place."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco
+import numpy as np
+import pytest
+from synthetic_world import ensure_appearance, make_world
+
+from sim.scenario import SCENES_DIR, Season, TimeOfDay, load_scenario
+from sim.ugv import constants as C
+from sim.world.build import SceneConfig, build_scene
+from simimap.types import Modality
+
+ensure_appearance()
+
+
+@pytest.fixture(scope="module")
+def world():
+    return make_world(length_m=100.0, relief_m=3.0)
+
+
+@pytest.fixture(scope="module")
+def scene(world):
+    return build_scene(world, Season.SUMMER, TimeOfDay.DAY)
+
+
+def test_hfield_window_matches_world_heights(world, scene):
+    """Rays cast straight down onto the physics height field hit the world's terrain (flip + normalization)."""
+    data = mujoco.MjData(scene.model)
+    center = world.route_xy_map_m[40]
+    scene.recenter_terrain(data, center, force=True)
+    mujoco.mj_forward(scene.model, data)
+    rng = np.random.default_rng(0)
+    pts = center + rng.uniform(-40.0, 40.0, (200, 2))
+    groups = np.zeros(6, np.uint8)
+    groups[C.GROUP_PHYSICS_ONLY] = 1
+    geomid = np.zeros(1, np.int32)
+    z_hit = []
+    for p in pts:
+        dist = mujoco.mj_ray(scene.model, data, np.array([p[0], p[1], 500.0]), np.array([0.0, 0.0, -1.0]), groups,
+                             1, -1, geomid)
+        assert geomid[0] == mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_GEOM, C.TERRAIN_GEOM)
+        z_hit.append(500.0 - dist)
+    err = np.abs(np.array(z_hit) - world.height_at(pts))
+    # MuJoCo triangulates each grid cell while World.height_at is bilinear: they agree to a few mm here
+    assert err.max() < 0.03, err.max()
+
+
+def test_hfield_recenter_keeps_heights(world, scene):
+    data = mujoco.MjData(scene.model)
+    scene.recenter_terrain(data, world.route_xy_map_m[10], force=True)
+    assert not scene.recenter_terrain(data, world.route_xy_map_m[12])  # small move: no re-centre
+    moved = scene.recenter_terrain(data, world.route_xy_map_m[60])
+    assert moved
+    c = scene.hfield_center_xy_m
+    # the window is snapped to the world grid: its centre is a grid node
+    cr = world.canvas.map_to_px(c)
+    np.testing.assert_allclose(cr, np.rint(cr), atol=1e-6)
+
+
+def test_objects_and_tiles_present(world, scene):
+    m = scene.model
+    assert len(scene.tile_geom_ids) > 10
+    assert np.all(m.geom_contype[scene.tile_geom_ids] == 0) and np.all(m.geom_conaffinity[scene.tile_geom_ids] == 0)
+    # every tree has a trunk and a crown geom; trunks collide, crowns do not
+    trunks = [i for i in range(m.ngeom) if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i) or "").endswith("_trunk")]
+    crowns = [i for i in range(m.ngeom) if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i) or "").endswith("_crown")]
+    assert trunks and crowns
+    assert np.all(m.geom_conaffinity[trunks] == 1)
+    # objects beyond the corridor (never seen by a camera, never hit) are left out
+    o = world.objects
+    d = np.min(np.hypot(*(o.xy_map_m[:, None, :] - world.route_xy_map_m[None]).transpose(2, 0, 1)), axis=1)
+    n_trees = int(np.sum((o.kind == 0) & (d <= scene.cfg.corridor_m)))
+    assert len(trunks) == n_trees
+
+
+def test_culling_limits_drawn_geoms(world, scene):
+    """Only geoms near the camera and in its view cone are put in the visible group."""
+    p = np.array([*world.route_xy_map_m[0], 5.0])
+    n_fwd = scene.prepare_render(p, np.array([1.0, 0.0, -0.2]), np.deg2rad(100), Modality.RGB)
+    vis = scene.model.geom_group == C.GROUP_VISIBLE
+    assert n_fwd == vis.sum() > 0
+    assert vis.sum() < len(scene.tile_geom_ids) + len(scene.obj_geom_ids)
+    xy = scene.tile_xy_map_m[np.isin(scene.tile_geom_ids, np.flatnonzero(vis))]
+    assert np.all(np.hypot(*(xy - p[:2]).T) < scene.cfg.render_radius_m + scene.tile_radius_m)
+    assert np.all(xy[:, 0] - p[0] > -(scene.tile_radius_m + 3.0))  # nothing behind a camera looking east
+    scene.prepare_render(p, np.array([0.0, 0.0, -1.0]), np.deg2rad(100), Modality.IR)
+    assert np.all(scene.model.geom_matid[scene.tile_geom_ids] == scene.tile_mat_ir)
+
+
+def test_top_down_texture_orientation(world):
+    """Looking straight down at the ground (IR: emissive texture, no lighting) reproduces render_ground there:
+    the tile texture is north-up and not mirrored."""
+    from sim.world.appearance import render_ground
+    from simimap.geo import MapCanvas
+
+    scene = build_scene(world, Season.SUMMER, TimeOfDay.DAY, SceneConfig(fog_start_m=500, fog_end_m=600))
+    m = scene.model
+    data = mujoco.MjData(m)
+    center = world.route_xy_map_m[len(world.route_xy_map_m) // 2]
+    data.qpos[0:3] = [center[0], center[1], -200.0]  # move the UGV out of the way
+    mujoco.mj_forward(m, data)
+    z = float(world.height_at(center))
+    height = 30.0
+    scene.prepare_render(np.array([center[0], center[1], z + height]), np.array([0.0, 0.0, -1.0]), 1.0, Modality.IR)
+    size = 160
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.lookat[:] = [center[0], center[1], z]
+    cam.distance = height
+    cam.elevation = -90.0
+    cam.azimuth = 90.0  # image up = +y (north)
+    opt = mujoco.MjvOption()
+    opt.geomgroup[:] = 0
+    opt.geomgroup[C.GROUP_VISIBLE] = 1
+    with mujoco.Renderer(m, size, size) as r:
+        r.update_scene(data, camera=cam, scene_option=opt)
+        r.scene.nlight = 0
+        img = r.render().mean(axis=2)
+    fovy = m.vis.global_.fovy
+    ground_m = 2 * height * np.tan(np.deg2rad(fovy) / 2)
+    canvas = MapCanvas.around(center, size, ground_m / size)
+    expect = render_ground(world, canvas, Season.SUMMER, TimeOfDay.DAY, Modality.IR).mean(axis=2)
+
+    def ncc(a, b):
+        a, b = a - a.mean(), b - b.mean()
+        return float((a * b).sum() / np.sqrt((a * a).sum() * (b * b).sum()))
+
+    inner = (slice(20, -20), slice(20, -20))  # away from the perspective of terrain relief at the edges
+    good = ncc(img[inner], expect[inner])
+    assert good > 0.6, good
+    assert good > ncc(img[inner], expect[::-1][inner]) + 0.2  # not flipped north-south
+    assert good > ncc(img[inner], expect[:, ::-1][inner]) + 0.2  # not mirrored east-west
+
+
+@pytest.mark.parametrize("name", ["smoke"])
+def test_smoke_scene_compiles_and_steps_cleanly(name):
+    from sim.world.generate import generate_world
+
+    world = generate_world(load_scenario(name))
+    scene = build_scene(world, world.scenario.drive.season, world.scenario.drive.time_of_day)
+    m = scene.model
+    d = mujoco.MjData(m)
+    start = world.route_xy_map_m[0]
+    scene.recenter_terrain(d, start, force=True)
+    d.qpos[0:3] = [start[0], start[1], float(world.height_at(start)) + 0.3]
+    for _ in range(800):  # 2 s: the UGV falls onto the terrain and settles
+        mujoco.mj_step(m, d)
+    assert np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
+    assert all(d.warning[i].number == 0 for i in range(len(d.warning))), [w.number for w in d.warning]
+    assert np.linalg.norm(d.qvel[0:3]) < 0.2  # at rest
+    assert d.qpos[2] > world.height_at(start) - 0.05  # on, not through, the ground
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", sorted(SCENES_DIR.glob("*.toml")), ids=lambda p: p.stem)
+def test_every_scene_compiles(path):
+    from sim.world.generate import generate_world
+
+    world = generate_world(load_scenario(path))
+    scene = build_scene(world, world.scenario.drive.season, world.scenario.drive.time_of_day)
+    d = mujoco.MjData(scene.model)
+    scene.recenter_terrain(d, world.route_xy_map_m[0], force=True)
+    for _ in range(50):
+        mujoco.mj_step(scene.model, d)
+    assert np.all(np.isfinite(d.qpos))
+    assert all(d.warning[i].number == 0 for i in range(len(d.warning)))

@@ -1,0 +1,109 @@
+"""Simulation.step_frame: frame contents, sensor rates and stamps, determinism, commands, the end of the route."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+import pytest
+from synthetic_world import ensure_appearance, make_world
+
+from sim.scenario import load_scenario
+from sim.simulation import Simulation, SimulationError
+from sim.ugv import constants as C
+
+ensure_appearance()
+
+
+def _scenario(cameras: bool = False):
+    return load_scenario("smoke").with_overrides(**{
+        "sensors.cameras_enabled": cameras, "sensors.lidar.beams": 16, "sensors.lidar.azimuth_steps": 128,
+        "sensors.camera.width_px": 96, "sensors.camera.height_px": 64,
+    })
+
+
+@pytest.fixture(scope="module")
+def world():
+    return make_world(length_m=60.0, relief_m=2.0, scenario=_scenario())
+
+
+def test_frame_contents_and_rates(world):
+    sc = _scenario(cameras=True)
+    sim = Simulation(sc, world=world, seed=3)
+    frames = [sim.step_frame() for _ in range(3)]
+    period = 1.0 / sc.sensors.lidar.rate_hz
+    for i, f in enumerate(frames):
+        assert f.index == i and f.t_s == pytest.approx((i + 1) * period)
+        # LiDAR: rolling, per-point stamps within this revolution
+        assert len(f.scan.points_lidar_m) > 100
+        assert f.t_s - period - 1e-9 <= f.scan.t_point_s.min() and f.scan.t_point_s.max() <= f.t_s + 1e-9
+        assert np.ptp(f.scan.t_point_s) > 0.8 * period
+        # IMU: rate_hz samples per period, strictly inside (t - period, t]
+        n_imu = round(sc.sensors.imu.rate_hz * period)
+        assert len(f.imu) == n_imu
+        np.testing.assert_allclose(np.diff(f.imu.t_s), 1.0 / sc.sensors.imu.rate_hz, atol=1e-9)
+        assert f.imu.t_s[-1] == pytest.approx(f.t_s)
+        # at rest-ish at the start the accelerometer reads ~ +g along the IMU's z
+        assert 8.0 < np.mean(f.imu.accel_m_s2[:, 2]) < 11.5
+        assert f.gnss is not None and f.gnss.t_s == pytest.approx(f.t_s)
+        assert {im.camera for im in f.images} == set(C.CAMERAS)
+        assert all(im.pixels.shape == (64, 96, 3) for im in f.images)
+        assert f.truth is not None and f.truth.t_s == pytest.approx(f.t_s)
+    assert {c.name for c in sim.rig.cameras} == set(C.CAMERAS)
+    np.testing.assert_allclose(sim.rig.lidar.T_base_lidar[:3, 3], [0.3, 0.0, sc.sensors.lidar.mount_height_m])
+
+
+def test_same_seed_same_frames(world):
+    sc = _scenario()
+    a = Simulation(sc, world=world, seed=5)
+    fa = [a.step_frame() for _ in range(3)]
+    a.reset(5)
+    fr = [a.step_frame() for _ in range(3)]
+    b = Simulation(sc, world=world, seed=6)
+    fb = [b.step_frame() for _ in range(3)]
+    for x, y in zip(fa, fr, strict=True):
+        np.testing.assert_array_equal(x.scan.points_lidar_m, y.scan.points_lidar_m)
+        np.testing.assert_array_equal(x.imu.accel_m_s2, y.imu.accel_m_s2)
+        np.testing.assert_array_equal(x.truth.T_map_base, y.truth.T_map_base)
+        assert x.gnss == y.gnss
+    assert not np.array_equal(fa[-1].imu.gyro_rad_s, fb[-1].imu.gyro_rad_s)  # other seed, other noise
+    np.testing.assert_array_equal(fa[-1].truth.T_map_base, fb[-1].truth.T_map_base)  # same physics
+
+
+def test_lidar_points_lie_on_the_terrain(world):
+    """Points brought into the map frame with the (interpolated) truth land on the world's ground."""
+    sim = Simulation(_scenario(), world=world, seed=0)
+    for _ in range(5):
+        f = sim.step_frame()
+    T = f.truth.T_map_base @ sim.rig.lidar.T_base_lidar
+    # the vehicle moves ~0.5 m during a scan: use points of the last 5 % of the revolution (pose ~ truth)
+    late = f.scan.t_point_s > f.t_s - 0.05 / sc_rate(sim)
+    p = f.scan.points_lidar_m[late] @ T[:3, :3].T + T[:3, 3]
+    ground = np.abs(p[:, 2] - world.height_at(p[:, :2])) < 0.3
+    assert ground.mean() > 0.8
+
+
+def sc_rate(sim):
+    return sim.scenario.sensors.lidar.rate_hz
+
+
+def test_command_drives_and_route_end_sets_done(world):
+    sim = Simulation(_scenario(), world=world, seed=0)
+    for _ in range(20):
+        f = sim.step_frame(command=(0.0, 0.0))  # parked
+    assert np.linalg.norm(f.truth.v_map_m_s) < 0.05
+    while not sim.done:
+        sim.step_frame()
+        assert sim.t_s < 60.0
+    assert sim.failure is None
+    assert sim.progress_m >= sim.follower.length_m - sim.follower.cfg.goal_tolerance_m
+    with pytest.raises(SimulationError):
+        sim.step_frame()
+
+
+def test_bad_command_is_rejected(world):
+    sim = Simulation(_scenario(), world=world, seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        sim.step_frame(command=(np.nan, 1.0))
