@@ -15,10 +15,11 @@ from __future__ import annotations
 
 import logging
 
+import numba
 import numpy as np
 
 from sim.scenario import Season, TimeOfDay
-from sim.world.landcover import TrailField, _cover_from, trail_field
+from sim.world.landcover import TrailField, cover_layers, trail_field
 from sim.world.model import LandCover, ObjectKind, World
 from sim.world.terrain import Fbm, _hash_unit, coarse_grid, noise_seed
 from simimap.geo import MapCanvas
@@ -28,21 +29,63 @@ log = logging.getLogger(__name__)
 
 # Albedo (sRGB) per LandCover, in enum order: TRAIL, GRASS, SHRUB, FOREST, BARE_SOIL, ROCK, WATER
 _RGB = {
-    Season.SUMMER: [(160, 136, 102), (92, 120, 56), (68, 90, 44), (74, 70, 46), (148, 120, 86), (132, 128, 120),
-                    (46, 64, 68)],
-    Season.AUTUMN: [(126, 100, 74), (152, 136, 82), (142, 86, 42), (120, 80, 44), (116, 92, 66), (120, 116, 110),
-                    (50, 60, 62)],
-    Season.WINTER: [(214, 214, 216), (234, 237, 242), (222, 226, 230), (206, 208, 210), (232, 234, 238),
-                    (150, 150, 152), (168, 182, 192)],
+    Season.SUMMER: [
+        (160, 136, 102),
+        (92, 120, 56),
+        (68, 90, 44),
+        (74, 70, 46),
+        (148, 120, 86),
+        (132, 128, 120),
+        (46, 64, 68),
+    ],
+    Season.AUTUMN: [
+        (126, 100, 74),
+        (152, 136, 82),
+        (142, 86, 42),
+        (120, 80, 44),
+        (116, 92, 66),
+        (120, 116, 110),
+        (50, 60, 62),
+    ],
+    Season.WINTER: [
+        (214, 214, 216),
+        (234, 237, 242),
+        (222, 226, 230),
+        (206, 208, 210),
+        (232, 234, 238),
+        (150, 150, 152),
+        (168, 182, 192),
+    ],
 }
 # Second colour each class drifts towards over metres-scale patches (dry grass, moss, wet soil...)
 _RGB_ALT = {
-    Season.SUMMER: [(140, 116, 86), (124, 132, 62), (56, 76, 40), (96, 84, 52), (126, 100, 72), (104, 102, 98),
-                    (40, 56, 52)],
-    Season.AUTUMN: [(104, 84, 64), (120, 110, 60), (110, 70, 36), (150, 100, 48), (96, 78, 58), (100, 98, 94),
-                    (44, 54, 56)],
-    Season.WINTER: [(196, 194, 192), (220, 224, 232), (200, 204, 200), (150, 140, 120), (210, 212, 216),
-                    (110, 108, 106), (150, 166, 178)],
+    Season.SUMMER: [
+        (140, 116, 86),
+        (124, 132, 62),
+        (56, 76, 40),
+        (96, 84, 52),
+        (126, 100, 72),
+        (104, 102, 98),
+        (40, 56, 52),
+    ],
+    Season.AUTUMN: [
+        (104, 84, 64),
+        (120, 110, 60),
+        (110, 70, 36),
+        (150, 100, 48),
+        (96, 78, 58),
+        (100, 98, 94),
+        (44, 54, 56),
+    ],
+    Season.WINTER: [
+        (196, 194, 192),
+        (220, 224, 232),
+        (200, 204, 200),
+        (150, 140, 120),
+        (210, 212, 216),
+        (110, 108, 106),
+        (150, 166, 178),
+    ],
 }
 _RUT_RGB = {Season.SUMMER: (122, 100, 74), Season.AUTUMN: (90, 70, 52), Season.WINTER: (132, 120, 104)}
 _STRIP_RGB = {Season.SUMMER: (112, 124, 64), Season.AUTUMN: (132, 118, 72), Season.WINTER: (226, 228, 232)}
@@ -80,68 +123,92 @@ def temperature_to_grey(temp_c: np.ndarray, season: Season, time_of_day: TimeOfD
 
 
 def _smoothstep(x: np.ndarray) -> np.ndarray:
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * (3.0 - 2.0 * x)
+    x = np.clip(x, np.float32(0.0), np.float32(1.0)).astype(np.float32, copy=False)
+    return x * x * (np.float32(3.0) - np.float32(2.0) * x)
+
+
+@numba.njit(cache=True, nogil=True)
+def _shade_kernel(cls, fine, mid, mix, pal, alt, fine_amp, mid_amp):  # pragma: no cover (compiled)
+    """Per pixel: class colour drifting to its alternative with the patch field, times grain and mottling."""
+    h, w = cls.shape
+    out = np.empty((h, w, 3), np.float32)
+    for r in range(h):
+        for c in range(w):
+            k = cls[r, c]
+            m = min(max(0.5 + 0.6 * mix[r, c], 0.0), 1.0)
+            m = m * m * (3.0 - 2.0 * m)
+            g = 1.0 + fine_amp[k] * fine[r, c] + mid_amp[k] * mid[r, c]
+            for ch in range(3):
+                out[r, c, ch] = (pal[k, ch] + (alt[k, ch] - pal[k, ch]) * m) * g
+    return out
 
 
 def _textures(world: World, canvas: MapCanvas) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fine grain (0.15-0.3 m), metre mottling and patch mix (5-10 m) fields (H,W) float32 in about [-1,1]."""
     xs, ys = canvas.pixel_centers_map_m()
     seed = world.scenario.seed
-    fine_spec = Fbm(0.32, 2, noise_seed(seed, "tex-fine"), gain=0.7)
-    if canvas.m_per_px <= 0.16:
-        fine = fine_spec.grid(xs, ys)
-    else:  # coarser than the finest octave: its 0.1 m world-aligned nodes interpolated (tiling-invariant)
-        fine = coarse_grid(xs, ys, 0.1, fine_spec.grid) if canvas.m_per_px < 0.5 else np.zeros(canvas.shape, np.float32)
+    # octaves finer than 1.5 px would alias: 0.32 m + 0.16 m cells below 0.11 m/px, 0.32 m up to 0.22 m/px
+    n_fine = 2 if canvas.m_per_px <= 0.11 else (1 if canvas.m_per_px <= 0.22 else 0)
+    fine = (
+        Fbm(0.32, n_fine, noise_seed(seed, "tex-fine"), gain=0.7).grid(xs, ys)
+        if n_fine
+        else np.zeros(canvas.shape, np.float32)
+    )
     mid_spec = Fbm(1.4, 2, noise_seed(seed, "tex-mid"), gain=0.5)
     mix_spec = Fbm(7.0, 2, noise_seed(seed, "tex-mix"), gain=0.5)
-    mid, mix = coarse_grid(xs, ys, 0.35, lambda xn, yn: np.stack([mid_spec.grid(xn, yn), mix_spec.grid(xn, yn)]))
+    mid, mix = coarse_grid(
+        xs, ys, 0.35, lambda xn, yn: np.stack([mid_spec.grid(xn, yn), mix_spec.grid(xn, yn)])
+    )
     return fine * np.float32(2.2), mid * np.float32(2.5), mix * np.float32(2.5)
 
 
 def _ground_rgb(cls: np.ndarray, under: np.ndarray, tf: TrailField, tex, season: Season) -> np.ndarray:
+    """(H,W,3) float32 albedo 0-255."""
     fine, mid, mix = tex
     pal = np.array(_RGB[season], np.float32)
     alt = np.array(_RGB_ALT[season], np.float32)
     fine_amp = _FINE_WINTER if season == Season.WINTER else _FINE
-
-    def shade(c: np.ndarray) -> np.ndarray:
-        m = _smoothstep(0.5 + 0.6 * mix)[..., None]
-        col = pal[c] * (1 - m) + alt[c] * m
-        return col * (1.0 + fine_amp[c] * fine + _MID[c] * mid)[..., None]
-
-    rgb = shade(under)
-    on_trail = cls == LandCover.TRAIL
-    if on_trail.any():
-        tr = shade(np.full(cls.shape, LandCover.TRAIL, np.uint8))
-        d = tf.center_m
-        rut = 1.0 - _smoothstep(np.abs(np.abs(d) - RUT_CENTER_M) / RUT_HALF_WIDTH_M + 0.15 * fine)
-        rut = rut[..., None].astype(np.float32)
-        rut_c = np.array(_RUT_RGB[season], np.float32) * (1.0 + 0.12 * fine + 0.1 * mid)[..., None]
+    rgb = _shade_kernel(under, fine, mid, mix, pal, alt, fine_amp, _MID)
+    on = np.flatnonzero(cls.ravel() == LandCover.TRAIL)
+    if len(on):
+        # trail pixels only (a few % of the canvas): ruts, centre strip, soft edge
+        f, md, mx = fine.ravel()[on], mid.ravel()[on], mix.ravel()[on]
+        d, edge = tf.center_m.ravel()[on], tf.edge_m.ravel()[on]
+        t = LandCover.TRAIL
+        mt = _smoothstep(0.5 + 0.6 * mx)[:, None]
+        tr = (pal[t] * (1 - mt) + alt[t] * mt) * (1.0 + fine_amp[t] * f + _MID[t] * md)[:, None]
+        rut = 1.0 - _smoothstep(np.abs(d - RUT_CENTER_M) / RUT_HALF_WIDTH_M + 0.15 * f)
         if season == Season.WINTER:
-            # snow on the trail, tyre tracks through it down to dirty compacted snow and mud; patches thawed
-            thaw = _smoothstep((mid + 0.4 * fine - 0.9) * 2.0)[..., None]
+            # snow on the trail; tyre tracks through it down to dirty compacted snow and mud; thawed patches
+            thaw = _smoothstep((md + 0.4 * f - 0.9) * 2.0)
             rut = np.maximum(rut * 0.95, thaw * 0.6)
-        tr = tr * (1 - rut) + rut_c * rut
-        strip = (1.0 - _smoothstep(np.abs(d) / 0.35 + 0.3 * fine - 0.2))[..., None] * _smoothstep(0.4 + mix)[..., None]
-        tr = tr * (1 - 0.6 * strip) + np.array(_STRIP_RGB[season], np.float32) * 0.6 * strip
+        rut_c = np.array(_RUT_RGB[season], np.float32) * (1.0 + 0.12 * f + 0.1 * md)[:, None]
+        tr += (rut_c - tr) * rut[:, None]
+        strip = (1.0 - _smoothstep(d / 0.35 + 0.3 * f - 0.2)) * _smoothstep(0.4 + mx)
+        tr += (np.array(_STRIP_RGB[season], np.float32) - tr) * (0.6 * strip)[:, None]
         # soft edge: the outer 0.3 m of the trail blends into the cover beside it
-        a = _smoothstep(-tf.edge_m / 0.3 + 0.2 * fine)[..., None]
-        rgb = np.where(on_trail[..., None], tr * a + rgb * (1 - a), rgb)
-    return np.clip(rgb, 0, 255)
+        a = _smoothstep(-edge / 0.3 + 0.2 * f)[:, None]
+        flat = rgb.reshape(-1, 3)
+        flat[on] = tr * a + flat[on] * (1 - a)
+    return np.clip(rgb, 0, 255, out=rgb)
 
 
-def _ground_ir(cls: np.ndarray, under: np.ndarray, tf: TrailField, tex, season: Season, tod: TimeOfDay) -> np.ndarray:
+def _ground_ir(
+    cls: np.ndarray, under: np.ndarray, tf: TrailField, tex, season: Season, tod: TimeOfDay
+) -> np.ndarray:
+    """(H,W,3) uint8 thermal grey."""
     fine, mid, mix = tex
     temps = np.array(_TEMP_C[(season, tod)], np.float32)
-    t = temps[under] + 0.6 * fine + 1.2 * mid + 1.5 * mix
-    on_trail = cls == LandCover.TRAIL
-    if on_trail.any():
-        d = tf.center_m
-        rut = 1.0 - _smoothstep(np.abs(np.abs(d) - RUT_CENTER_M) / RUT_HALF_WIDTH_M)
-        tt = temps[LandCover.TRAIL] + 0.5 * fine + 0.8 * mid + rut * _RUT_TEMP_DELTA_C[tod]
-        a = _smoothstep(-tf.edge_m / 0.3)
-        t = np.where(on_trail, tt * a + t * (1 - a), t)
+    t = temps[under] + np.float32(0.6) * fine + np.float32(1.2) * mid + np.float32(1.5) * mix
+    on = np.flatnonzero(cls.ravel() == LandCover.TRAIL)
+    if len(on):
+        f, md = fine.ravel()[on], mid.ravel()[on]
+        d, edge = tf.center_m.ravel()[on], tf.edge_m.ravel()[on]
+        rut = 1.0 - _smoothstep(np.abs(d - RUT_CENTER_M) / RUT_HALF_WIDTH_M)
+        tt = temps[LandCover.TRAIL] + 0.5 * f + 0.8 * md + rut * _RUT_TEMP_DELTA_C[tod]
+        a = _smoothstep(-edge / 0.3)
+        flat = t.ravel()
+        flat[on] = tt * a + flat[on] * (1 - a)
     g = temperature_to_grey(t, season, tod)
     return np.repeat(g[..., None], 3, axis=2)
 
@@ -149,12 +216,7 @@ def _ground_ir(cls: np.ndarray, under: np.ndarray, tf: TrailField, tex, season: 
 def ground_layers(world: World, canvas: MapCanvas) -> tuple[np.ndarray, np.ndarray, TrailField, tuple]:
     """(classes (H,W) uint8, classes without trails (H,W) uint8, TrailField, textures) for a canvas."""
     tf = trail_field(world, canvas)
-    cls = _cover_from(world, canvas, tf)
-    under = cls.copy()
-    if (cls == LandCover.TRAIL).any():
-        # what lies beside the trail continues under its soft edge
-        far = _cover_from(world, canvas, TrailField(tf.center_m, np.full_like(tf.edge_m, 1e4), tf.route_center_m))
-        under = np.where(cls == LandCover.TRAIL, far, cls)
+    cls, under = cover_layers(world, canvas, tf)
     return cls, under, tf, _textures(world, canvas)
 
 
@@ -197,7 +259,11 @@ def object_colors(
     xy = np.round(ob.xy_map_m * 100.0).astype(np.int64)
     u = 0.5 + 0.5 * _hash_unit(xy[:, 0], xy[:, 1], noise_seed(world.scenario.seed, "object-tint"))  # [0,1)
     conifer = is_conifer(world)
-    tree, bush, rock = (ob.kind == ObjectKind.TREE), (ob.kind == ObjectKind.BUSH), (ob.kind == ObjectKind.ROCK)
+    tree, bush, rock = (
+        (ob.kind == ObjectKind.TREE),
+        (ob.kind == ObjectKind.BUSH),
+        (ob.kind == ObjectKind.ROCK),
+    )
     if Modality(modality) == Modality.IR:
         off = _SEASON_OFFSET_C[season]
         ground = np.array(_TEMP_C[(season, time_of_day)], np.float32)
@@ -219,7 +285,9 @@ def object_colors(
         decid = np.array([[104, 92, 82]], np.float32) * np.ones((k, 1))
         conifer_c = np.array([[92, 108, 98]], np.float32)  # snow on the needles
     crown = np.where(conifer[:, None], conifer_c, decid)
-    bush_c = {Season.SUMMER: (62, 90, 42), Season.AUTUMN: (146, 92, 44), Season.WINTER: (198, 200, 204)}[season]
+    bush_c = {Season.SUMMER: (62, 90, 42), Season.AUTUMN: (146, 92, 44), Season.WINTER: (198, 200, 204)}[
+        season
+    ]
     rock_c = (192, 194, 198) if season == Season.WINTER else (126, 122, 116)
     crown = np.where(bush[:, None], np.array(bush_c, np.float32), crown)
     crown = np.where(rock[:, None], np.array(rock_c, np.float32), crown)

@@ -16,7 +16,7 @@ import numpy as np
 from sim.scenario import Scenario
 from sim.world.landcover import place_objects
 from sim.world.model import Objects, World
-from sim.world.terrain import height_grid
+from sim.world.terrain import height_grid, hills_points
 from sim.world.trails import generate_trails
 from simimap.geo import GeoFrame, MapCanvas
 
@@ -25,7 +25,9 @@ log = logging.getLogger(__name__)
 
 def world_canvas(route_xy_map_m: np.ndarray, margin_m: float, m_per_px: float) -> MapCanvas:
     """The canvas covering the route's bounding box plus margin_m on every side, at m_per_px."""
-    return MapCanvas.covering(route_xy_map_m.min(axis=0) - margin_m, route_xy_map_m.max(axis=0) + margin_m, m_per_px)
+    return MapCanvas.covering(
+        route_xy_map_m.min(axis=0) - margin_m, route_xy_map_m.max(axis=0) + margin_m, m_per_px
+    )
 
 
 def _empty_objects() -> Objects:
@@ -41,16 +43,35 @@ def generate_world(scenario: Scenario) -> World:
     t0 = time.perf_counter()
     rng = np.random.default_rng(scenario.seed)
     geo = GeoFrame.from_lonlat(scenario.geo.origin_lon_deg, scenario.geo.origin_lat_deg, scenario.geo.epsg)
-    trails = generate_trails(scenario.trails, rng, scenario.satellite.margin_m)
+    trails = generate_trails(
+        scenario.trails,
+        rng,
+        scenario.satellite.margin_m,
+        lambda xy: hills_points(scenario.terrain, scenario.seed, xy),
+    )
     route = trails[0].xy_map_m
     canvas = world_canvas(route, scenario.satellite.margin_m, scenario.terrain.grid_m_per_px)
     t1 = time.perf_counter()
     heights = height_grid(scenario.terrain, canvas, scenario.seed, [(t.xy_map_m, t.width_m) for t in trails])
     t2 = time.perf_counter()
-    world = World(scenario=scenario, geo=geo, canvas=canvas, height_m=heights, route_xy_map_m=route,
-                  trails=trails, objects=_empty_objects())
+    world = World(
+        scenario=scenario,
+        geo=geo,
+        canvas=canvas,
+        height_m=heights,
+        route_xy_map_m=route,
+        trails=trails,
+        objects=_empty_objects(),
+    )
     world = dataclasses.replace(world, objects=place_objects(world, rng))
-    log.info("world %s: %dx%d px height grid, %d objects; trails %.1fs, terrain %.1fs, objects %.1fs",
-             scenario.name, canvas.width_px, canvas.height_px, len(world.objects), t1 - t0, t2 - t1,
-             time.perf_counter() - t2)
+    log.info(
+        "world %s: %dx%d px height grid, %d objects; trails %.1fs, terrain %.1fs, objects %.1fs",
+        scenario.name,
+        canvas.width_px,
+        canvas.height_px,
+        len(world.objects),
+        t1 - t0,
+        t2 - t1,
+        time.perf_counter() - t2,
+    )
     return world

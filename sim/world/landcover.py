@@ -5,8 +5,8 @@ from the vector trails and world-coordinate noise fields (sim.world.terrain), so
 world never has to exist at once, and any tiling gives the same classes at the same place.
 
 Each class has a score field (smooth fBm of its own patch size); a pixel takes the first class, in priority
-order trail > water > rock > forest > bare soil > shrub > grass, whose score passes a threshold set so that the
-class covers its share of the world (forest_fraction, water_fraction, fixed shares for the others).
+order trail > water > rock > forest > bare soil > shrub > grass, whose score passes a threshold set so that
+the class covers its share of the world (forest_fraction, water_fraction, fixed shares for the others).
 """
 
 from __future__ import annotations
@@ -66,17 +66,29 @@ def _thresholds(scenario: Scenario, canvas: MapCanvas) -> np.ndarray:
     ys = np.arange(canvas.y_min_m, canvas.y_max_m, 10.0)
     xy = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
     s = _scores_points(scenario.seed, xy)
-    shares = {"water": v.water_fraction, "rock": ROCK_FRACTION, "forest": v.forest_fraction,
-              "soil": BARE_SOIL_FRACTION, "shrub": SHRUB_FRACTION}
-    return np.array([np.quantile(s[i], 1.0 - shares[k]) if shares[k] > 0 else np.inf
-                     for i, k in enumerate(_FIELDS)], np.float32)
+    shares = {
+        "water": v.water_fraction,
+        "rock": ROCK_FRACTION,
+        "forest": v.forest_fraction,
+        "soil": BARE_SOIL_FRACTION,
+        "shrub": SHRUB_FRACTION,
+    }
+    return np.array(
+        [np.quantile(s[i], 1.0 - shares[k]) if shares[k] > 0 else np.inf for i, k in enumerate(_FIELDS)],
+        np.float32,
+    )
 
 
-def _classify(scores: np.ndarray, thr: np.ndarray) -> np.ndarray:
+def _classify(scores: Sequence[np.ndarray] | np.ndarray, thr: np.ndarray) -> np.ndarray:
     """(5,...) scores -> (...) uint8 LandCover, trail excluded."""
-    out = np.full(scores.shape[1:], LandCover.GRASS, np.uint8)
-    for i, cls in reversed(list(enumerate(
-            (LandCover.WATER, LandCover.ROCK, LandCover.FOREST, LandCover.BARE_SOIL, LandCover.SHRUB)))):
+    out = np.full(np.shape(scores[0]), LandCover.GRASS, np.uint8)
+    for i, cls in reversed(
+        list(
+            enumerate(
+                (LandCover.WATER, LandCover.ROCK, LandCover.FOREST, LandCover.BARE_SOIL, LandCover.SHRUB)
+            )
+        )
+    ):
         out[scores[i] > thr[i]] = cls  # reversed: higher priority written last
     return out
 
@@ -127,7 +139,7 @@ def _centreline_distance(trails: Sequence[Trail], canvas: MapCanvas, pad_px: int
 def trail_field(world: World, canvas: MapCanvas) -> TrailField:
     """Distances to the trails on `canvas`, from the vector trails (the route's edge also gets a little
     world-fixed noise so it is not ruler-straight, but never narrower than 90 % of its width)."""
-    far = 40.0
+    far = 12.0  # metres of context beyond the canvas (distances further than this need no precision)
     pad = int(math.ceil(far / canvas.m_per_px))
     center = np.full(canvas.shape, 1e4, np.float32)
     edge = np.full(canvas.shape, 1e4, np.float32)
@@ -156,21 +168,23 @@ def trail_mask(world: World, canvas: MapCanvas) -> np.ndarray:
     return trail_field(world, canvas).edge_m <= 0.0
 
 
-def _cover_from(world: World, canvas: MapCanvas, tf: TrailField) -> np.ndarray:
+def cover_layers(world: World, canvas: MapCanvas, tf: TrailField) -> tuple[np.ndarray, np.ndarray]:
+    """(classes (H,W) uint8 with trails, classes without trails (H,W) uint8: what lies under/beside them)."""
     xs, ys = canvas.pixel_centers_map_m()
     scores = coarse_grid(xs, ys, COVER_NODE_M, lambda xn, yn: _scores_grid(world.scenario.seed, xn, yn))
-    cls = _classify(scores, _thresholds(world.scenario, world.canvas))
-    # no ponds on or right beside trails: give water back to grass there
+    under = _classify(scores, _thresholds(world.scenario, world.canvas))
+    # no ponds on or right beside trails: give water back to grass there; no rock outcrop at the route
     hw_route = 0.5 * world.scenario.trails.trail_width_m
-    cls[(cls == LandCover.WATER) & (tf.edge_m < WATER_TRAIL_CLEARANCE_M)] = LandCover.GRASS
-    cls[(cls == LandCover.ROCK) & (tf.route_center_m < hw_route + ROUTE_CORRIDOR_M)] = LandCover.BARE_SOIL
+    under[(under == LandCover.WATER) & (tf.edge_m < WATER_TRAIL_CLEARANCE_M)] = LandCover.GRASS
+    under[(under == LandCover.ROCK) & (tf.route_center_m < hw_route + ROUTE_CORRIDOR_M)] = LandCover.BARE_SOIL
+    cls = under.copy()
     cls[tf.edge_m <= 0.0] = LandCover.TRAIL
-    return cls
+    return cls, under
 
 
 def landcover_raster(world: World, canvas: MapCanvas) -> np.ndarray:
     """(H,W) uint8 LandCover over any north-up canvas in the map frame."""
-    return _cover_from(world, canvas, trail_field(world, canvas))
+    return cover_layers(world, canvas, trail_field(world, canvas))[0]
 
 
 def landcover_points(world: World, xy_map_m: np.ndarray) -> np.ndarray:
@@ -190,7 +204,8 @@ def _jittered(lo: np.ndarray, hi: np.ndarray, per_ha: float, rng: np.random.Gene
     xs = np.arange(lo[0], hi[0], step)
     ys = np.arange(lo[1], hi[1], step)
     g = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
-    return g + rng.uniform(0.0, step, size=g.shape)
+    g = g + rng.uniform(0.0, step, size=g.shape)
+    return g[np.all(g < hi, axis=1)]
 
 
 def _poisson(lo: np.ndarray, hi: np.ndarray, per_ha: float, rng: np.random.Generator) -> np.ndarray:
@@ -205,8 +220,9 @@ def trail_distances(trails: Sequence[Trail], xy: np.ndarray) -> tuple[np.ndarray
     d_route = cKDTree(_dense(route.xy_map_m)).query(xy)[0]
     edge = d_route - 0.5 * route.width_m
     for t in trails[1:]:
-        edge = np.minimum(edge, cKDTree(_dense(t.xy_map_m)).query(xy, distance_upper_bound=60.0)[0]
-                          - 0.5 * t.width_m)
+        edge = np.minimum(
+            edge, cKDTree(_dense(t.xy_map_m)).query(xy, distance_upper_bound=60.0)[0] - 0.5 * t.width_m
+        )
     return edge, d_route
 
 
@@ -233,7 +249,14 @@ def place_objects(world: World, rng: np.random.Generator) -> Objects:
 
     def add(kind: ObjectKind, xy: np.ndarray, tr, th, cc, cr, chh) -> None:
         kinds.append(np.full(len(xy), kind, np.uint8))
-        for lst, a in ((xys, xy), (trunk_r, tr), (trunk_h, th), (crown_c, cc), (crown_r, cr), (crown_hh, chh)):
+        for lst, a in (
+            (xys, xy),
+            (trunk_r, tr),
+            (trunk_h, th),
+            (crown_c, cc),
+            (crown_r, cr),
+            (crown_hh, chh),
+        ):
             lst.append(np.asarray(a, np.float64).reshape(len(xy), *np.shape(a)[1:]))
 
     # trees
@@ -256,7 +279,9 @@ def place_objects(world: World, rng: np.random.Generator) -> Objects:
     # bushes
     cand = _poisson(lo, hi, 2.5 * v.bush_density_per_ha, rng)
     cls = landcover_points(world, cand)
-    p = np.select([cls == LandCover.SHRUB, cls == LandCover.FOREST, cls == LandCover.GRASS], [0.9, 0.35, 0.25], 0.0)
+    p = np.select(
+        [cls == LandCover.SHRUB, cls == LandCover.FOREST, cls == LandCover.GRASS], [0.9, 0.35, 0.25], 0.0
+    )
     xy = cand[rng.uniform(size=len(cand)) < p]
     n = len(xy)
     r = rng.uniform(0.5, 1.5, n)
@@ -265,7 +290,9 @@ def place_objects(world: World, rng: np.random.Generator) -> Objects:
     # rocks
     cand = _poisson(lo, hi, 2.0 * v.rock_density_per_ha, rng)
     cls = landcover_points(world, cand)
-    p = np.select([cls == LandCover.ROCK, cls == LandCover.BARE_SOIL, cls == LandCover.WATER], [1.0, 0.5, 0.0], 0.3)
+    p = np.select(
+        [cls == LandCover.ROCK, cls == LandCover.BARE_SOIL, cls == LandCover.WATER], [1.0, 0.5, 0.0], 0.3
+    )
     xy = cand[rng.uniform(size=len(cand)) < p]
     n = len(xy)
     r = rng.uniform(0.3, 1.2, n)
@@ -283,7 +310,12 @@ def place_objects(world: World, rng: np.random.Generator) -> Objects:
     kind, xy, tr, th, cc, crr, chh = (a[ok] for a in (kind, xy, tr, th, cc, crr, chh))
     log.info("objects: %d trees, %d bushes, %d rocks", *(int((kind == k).sum()) for k in ObjectKind))
     return Objects(
-        kind=kind.astype(np.uint8), xy_map_m=xy, ground_z_m=world.height_at(xy).astype(np.float64),
-        trunk_radius_m=tr, trunk_height_m=th, crown_center_height_m=cc, crown_radius_m=crr,
+        kind=kind.astype(np.uint8),
+        xy_map_m=xy,
+        ground_z_m=world.height_at(xy).astype(np.float64),
+        trunk_radius_m=tr,
+        trunk_height_m=th,
+        crown_center_height_m=cc,
+        crown_radius_m=crr,
         crown_half_height_m=chh,
     )

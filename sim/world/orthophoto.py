@@ -1,7 +1,8 @@
 """The satellite map: the capture season's world seen from above, georeferenced, north-up, in the map frame.
 
 What distinguishes it from the ground view (sim.world.appearance): tree crowns and bushes cover the ground;
-the sun (from the south-east, 50 deg up, as at a late-morning capture) casts crown shadows and shades the hills;
+the sun (from the south-east, 50 deg up, as at a late-morning capture) casts crown shadows and shades the
+hills;
 the colour is that of an orthophoto (less saturated, warmer white balance, a little haze and contrast loss);
 and it is slightly blurred, as by resampling a ~0.3 m product to 0.2 m/px (the paper resamples BigMap tiles to
 0.2 m/px with bilinear interpolation, Sec. IV).
@@ -19,8 +20,8 @@ import numpy as np
 from sim.scenario import TimeOfDay
 from sim.world.appearance import _ground_rgb, ground_layers, object_colors
 from sim.world.generate import world_canvas
-from sim.world.model import ObjectKind, World
-from sim.world.terrain import Fbm, coarse_grid, noise_seed
+from sim.world.model import World
+from sim.world.terrain import Fbm, noise_seed
 from simimap.geo import GeoRaster, MapCanvas
 from simimap.types import Modality
 
@@ -59,15 +60,42 @@ def _hillshade(world: World, canvas: MapCanvas) -> np.ndarray:
     xs, ys = canvas.pixel_centers_map_m()
     mx = ((xs - g.x_min_m) / g.m_per_px - 0.5 - c0).astype(np.float32)
     my = ((g.y_max_m - ys) / g.m_per_px - 0.5 - r0).astype(np.float32)
-    out = cv2.remap(shade.astype(np.float32), np.broadcast_to(mx[None, :], canvas.shape).copy(),
-                    np.broadcast_to(my[:, None], canvas.shape).copy(), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    out = cv2.remap(
+        shade.astype(np.float32),
+        np.broadcast_to(mx[None, :], canvas.shape).copy(),
+        np.broadcast_to(my[:, None], canvas.shape).copy(),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
     return np.clip(out, 0.3, 1.4)
 
 
 def _objects_in(world: World, canvas: MapCanvas, pad_m: float) -> np.ndarray:
     xy = world.objects.xy_map_m
-    return np.flatnonzero((xy[:, 0] > canvas.x_min_m - pad_m) & (xy[:, 0] < canvas.x_max_m + pad_m)
-                          & (xy[:, 1] > canvas.y_min_m - pad_m) & (xy[:, 1] < canvas.y_max_m + pad_m))
+    return np.flatnonzero(
+        (xy[:, 0] > canvas.x_min_m - pad_m)
+        & (xy[:, 0] < canvas.x_max_m + pad_m)
+        & (xy[:, 1] > canvas.y_min_m - pad_m)
+        & (xy[:, 1] < canvas.y_max_m + pad_m)
+    )
+
+
+def _grade_matrix() -> tuple[np.ndarray, np.ndarray]:
+    """Colour of a satellite product as one affine map rgb -> M rgb + b: 28 % desaturation, warm white
+    balance, 12 % atmospheric haze (flattened contrast)."""
+    desat = 0.72 * np.eye(3) + 0.28 / 3.0 * np.ones((3, 3))
+    balance = np.diag([1.04, 1.0, 0.9])
+    m = 0.88 * balance @ desat
+    b = 0.12 * np.array([178.0, 182.0, 186.0])
+    return m.astype(np.float32), b.astype(np.float32)
+
+
+def _grade(rgb: np.ndarray) -> np.ndarray:
+    """(...,3) float -> graded (...,3) float32 (see _grade_matrix)."""
+    m, b = _grade_matrix()
+    if rgb.ndim == 3:
+        return cv2.transform(rgb.astype(np.float32, copy=False), np.concatenate([m, b[:, None]], axis=1))
+    return rgb.astype(np.float32) @ m.T + b
 
 
 def render_orthophoto(world: World, canvas: MapCanvas) -> np.ndarray:
@@ -82,60 +110,72 @@ def render_orthophoto(world: World, canvas: MapCanvas) -> np.ndarray:
     ob = world.objects
     idx = _objects_in(world, canvas, 45.0)
     s = 16.0  # cv2 sub-pixel shift=4
-    if len(idx):
-        sun = _sun_dir()
+    sun = _sun_dir()
+    order = idx[np.argsort(ob.crown_center_height_m[idx] + ob.crown_half_height_m[idx])]
+    if len(order):
         tan_el = math.tan(math.radians(SUN_ELEVATION_DEG))
-        order = idx[np.argsort(ob.crown_center_height_m[idx] + ob.crown_half_height_m[idx])]
         shadow = np.zeros(canvas.shape, np.uint8)
-        top = ob.crown_center_height_m[order]
-        length = top / tan_el
-        centre = ob.xy_map_m[order] - sun * length[:, None]
-        ccr = canvas.map_to_px(centre) * s
-        base = canvas.map_to_px(ob.xy_map_m[order]) * s
-        r_px = ob.crown_radius_m[order] / canvas.m_per_px
-        along = (ob.crown_radius_m[order] + ob.crown_half_height_m[order] / tan_el * 0.6) / canvas.m_per_px
-        ang = math.degrees(math.atan2(sun[1], -sun[0]) * -1.0)  # image angle of the shadow's long axis
+        length = ob.crown_center_height_m[order] / tan_el
+        ccr = np.rint(canvas.map_to_px(ob.xy_map_m[order] - sun * length[:, None]) * s).astype(np.int64)
+        base = np.rint(canvas.map_to_px(ob.xy_map_m[order]) * s).astype(np.int64)
+        across = np.rint(ob.crown_radius_m[order] / canvas.m_per_px * s).astype(np.int64)
+        along = np.rint(
+            (ob.crown_radius_m[order] + 0.6 * ob.crown_half_height_m[order] / tan_el) / canvas.m_per_px * s
+        ).astype(np.int64)
+        trunk_px = np.maximum(1, np.rint(2 * ob.trunk_radius_m[order] / canvas.m_per_px)).astype(np.int64)
+        has_trunk = ob.trunk_radius_m[order] > 0
+        ang = -math.degrees(math.atan2(-sun[1], -sun[0]))  # image angle (rows down) of the shadow's long axis
         for j in range(len(order)):
-            cv2.ellipse(shadow, (int(ccr[j, 0]), int(ccr[j, 1])), (int(along[j] * s), int(r_px[j] * s)), ang,
-                        0, 360, 255, -1, cv2.LINE_AA, 4)
-            if ob.trunk_radius_m[order[j]] > 0:
-                cv2.line(shadow, (int(base[j, 0]), int(base[j, 1])), (int(ccr[j, 0]), int(ccr[j, 1])), 255,
-                         max(1, int(2 * ob.trunk_radius_m[order[j]] / canvas.m_per_px)), cv2.LINE_AA, 4)
-        sh = cv2.GaussianBlur(shadow, (0, 0), 1.2).astype(np.float32) / 255.0
-        light = light * (1.0 - SHADOW_STRENGTH * sh)
-    rgb = rgb * light[..., None]
-    if len(idx):
+            cv2.ellipse(
+                shadow,
+                (int(ccr[j, 0]), int(ccr[j, 1])),
+                (int(along[j]), int(across[j])),
+                ang,
+                0,
+                360,
+                255,
+                -1,
+                cv2.LINE_AA,
+                4,
+            )
+            if has_trunk[j]:
+                cv2.line(
+                    shadow,
+                    (int(base[j, 0]), int(base[j, 1])),
+                    (int(ccr[j, 0]), int(ccr[j, 1])),
+                    255,
+                    int(trunk_px[j]),
+                    cv2.LINE_AA,
+                    4,
+                )
+        sh = cv2.GaussianBlur(shadow, (0, 0), 1.2)
+        light *= np.float32(1.0) - np.float32(SHADOW_STRENGTH / 255.0) * sh
+    rgb *= light[..., None]
+    img = np.clip(_grade(rgb), 0, 255).astype(np.uint8)
+    if len(order):
         crown_rgb, _ = object_colors(world, season, TimeOfDay.DAY, Modality.RGB)
-        xs, ys = canvas.pixel_centers_map_m()
-        grain = coarse_grid(xs, ys, 0.2, Fbm(0.6, 2, noise_seed(world.scenario.seed, "crown-grain")).grid)
-        layer = np.zeros_like(rgb)
+        col = _grade(crown_rgb[order].astype(np.float32))
+        dark = np.clip(col * 0.72, 0, 255)
+        lit = np.clip(col * 1.15, 0, 255)
+        c = canvas.map_to_px(ob.xy_map_m[order])
+        r = ob.crown_radius_m[order] / canvas.m_per_px
+        sun_px = np.array([sun[0], -sun[1]])
+        p = np.rint(c * s).astype(np.int64)
+        q = np.rint((c + sun_px * 0.3 * r[:, None]) * s).astype(np.int64)
+        r_all = np.rint(r * s).astype(np.int64)
+        r_lit = np.rint(0.62 * r * s).astype(np.int64)
         cover = np.zeros(canvas.shape, np.uint8)
-        sun_px = np.array([_sun_dir()[0], -_sun_dir()[1]])
-        for j in order:
-            r = ob.crown_radius_m[j] / canvas.m_per_px
-            c = canvas.map_to_px(ob.xy_map_m[j])
-            col = crown_rgb[j].astype(np.float32)
-            dark = tuple(float(v) for v in col * 0.72)
-            lit = tuple(float(v) for v in np.minimum(col * 1.18, 255))
-            p = (int(c[0] * s), int(c[1] * s))
-            q = (int((c[0] + sun_px[0] * 0.3 * r) * s), int((c[1] + sun_px[1] * 0.3 * r) * s))
-            cv2.circle(layer, p, int(r * s), dark, -1, cv2.LINE_AA, 4)
-            cv2.circle(layer, q, int(0.62 * r * s), lit, -1, cv2.LINE_AA, 4)
-            cv2.circle(cover, p, int(r * s), 255, -1, cv2.LINE_AA, 4)
-        a = (cover.astype(np.float32) / 255.0)[..., None]
-        layer = layer * (1.0 + 0.25 * grain)[..., None]
-        rgb = rgb * (1 - a) + layer * a
-    rgb = _orthophoto_grade(rgb)
-    return cv2.GaussianBlur(rgb, (0, 0), 0.7).clip(0, 255).astype(np.uint8)
-
-
-def _orthophoto_grade(rgb: np.ndarray) -> np.ndarray:
-    """Colour of a satellite product: less saturation, warm white balance, haze, flattened contrast."""
-    grey = rgb.mean(axis=2, keepdims=True)
-    out = grey + 0.72 * (rgb - grey)
-    out = out * np.array([1.04, 1.0, 0.9], np.float32)  # warm balance
-    out = 0.88 * out + 0.12 * np.array([178.0, 182.0, 186.0], np.float32)  # atmospheric haze
-    return out.astype(np.float32)
+        for j in range(len(order)):
+            cv2.circle(img, (int(p[j, 0]), int(p[j, 1])), int(r_all[j]), dark[j].tolist(), -1, cv2.LINE_AA, 4)
+            cv2.circle(img, (int(q[j, 0]), int(q[j, 1])), int(r_lit[j]), lit[j].tolist(), -1, cv2.LINE_AA, 4)
+            cv2.circle(cover, (int(p[j, 0]), int(p[j, 1])), int(r_all[j]), 255, -1, cv2.LINE_8, 4)
+        on = np.flatnonzero(cover.ravel())
+        if len(on):
+            xs, ys = canvas.pixel_centers_map_m()
+            grain = Fbm(0.6, 2, noise_seed(world.scenario.seed, "crown-grain")).grid(xs, ys).ravel()[on]
+            flat = img.reshape(-1, 3)
+            flat[on] = np.clip(flat[on] * (1.0 + 0.3 * grain)[:, None], 0, 255).astype(np.uint8)
+    return cv2.GaussianBlur(img, (0, 0), 0.7)
 
 
 def satellite_canvas(world: World) -> MapCanvas:
@@ -148,8 +188,13 @@ def iter_tiles(canvas: MapCanvas, tile_px: int = TILE_PX):
     """Yield (row0, col0, sub-canvas) blocks of at most tile_px square covering the canvas, row-major."""
     for r0 in range(0, canvas.height_px, tile_px):
         for c0 in range(0, canvas.width_px, tile_px):
-            yield r0, c0, canvas.sub_canvas(c0, r0, min(tile_px, canvas.width_px - c0),
-                                            min(tile_px, canvas.height_px - r0))
+            yield (
+                r0,
+                c0,
+                canvas.sub_canvas(
+                    c0, r0, min(tile_px, canvas.width_px - c0), min(tile_px, canvas.height_px - r0)
+                ),
+            )
 
 
 def satellite_map(world: World) -> GeoRaster:
@@ -166,7 +211,7 @@ def satellite_map(world: World) -> GeoRaster:
 
 
 def load_geotiff(world: World, path: Path) -> GeoRaster:
-    """A real orthophoto (GeoTIFF in the world's UTM zone) resampled bilinearly onto satellite_canvas(world)."""
+    """A real orthophoto (GeoTIFF in the world's UTM zone), resampled bilinearly to satellite_canvas()."""
     try:
         import rasterio
         from rasterio.enums import Resampling
@@ -181,11 +226,18 @@ def load_geotiff(world: World, path: Path) -> GeoRaster:
     with rasterio.open(path) as src:
         epsg = src.crs.to_epsg() if src.crs else None
         if epsg != world.geo.epsg:
-            raise ValueError(f"{path}: CRS EPSG:{epsg}, but the scenario's geo.epsg is {world.geo.epsg}; "
-                             "reproject it (gdalwarp -t_srs EPSG:%d) or change geo.epsg" % world.geo.epsg)
+            raise ValueError(
+                f"{path}: CRS EPSG:{epsg}, but the scenario's geo.epsg is {world.geo.epsg}; "
+                "reproject it (gdalwarp -t_srs EPSG:%d) or change geo.epsg" % world.geo.epsg
+            )
         e0, n1 = world.geo.map_to_utm(np.array([canvas.x_min_m, canvas.y_max_m]))
         e1, n0 = world.geo.map_to_utm(np.array([canvas.x_max_m, canvas.y_min_m]))
         win = from_bounds(e0, n0, e1, n1, transform=src.transform)
-        data = src.read(indexes=[1, 2, 3] if src.count >= 3 else [1, 1, 1], window=win, boundless=True,
-                        out_shape=(3, canvas.height_px, canvas.width_px), resampling=Resampling.bilinear)
+        data = src.read(
+            indexes=[1, 2, 3] if src.count >= 3 else [1, 1, 1],
+            window=win,
+            boundless=True,
+            out_shape=(3, canvas.height_px, canvas.width_px),
+            resampling=Resampling.bilinear,
+        )
     return GeoRaster(np.ascontiguousarray(np.moveaxis(data, 0, 2)).astype(np.uint8), canvas, world.geo)

@@ -11,6 +11,7 @@ costs two passes over small arrays.
 
 from __future__ import annotations
 
+import functools
 import logging
 import zlib
 from collections.abc import Callable, Sequence
@@ -19,6 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from sim.scenario import TerrainConfig
 from simimap.geo import MapCanvas
@@ -35,7 +37,9 @@ def noise_seed(world_seed: int, tag: str) -> int:
 
 def _hash_unit(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
     """Hash integer lattice coordinates (broadcastable int64 arrays) to float32 values in [-1, 1)."""
-    h = (ix.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)) ^ (iy.astype(np.uint64) * np.uint64(0xD1B54A32D192ED03))
+    h = (ix.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)) ^ (
+        iy.astype(np.uint64) * np.uint64(0xD1B54A32D192ED03)
+    )
     h ^= np.uint64(seed & _M64)
     # splitmix64 finalizer (array ops only: numpy wraps uint64 silently for arrays)
     h ^= h >> np.uint64(30)
@@ -43,7 +47,9 @@ def _hash_unit(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
     h ^= h >> np.uint64(27)
     h *= np.uint64(0x94D049BB133111EB)
     h ^= h >> np.uint64(31)
-    return ((h >> np.uint64(40)).astype(np.float32) * np.float32(2.0**-23) - np.float32(1.0)).astype(np.float32)
+    return ((h >> np.uint64(40)).astype(np.float32) * np.float32(2.0**-23) - np.float32(1.0)).astype(
+        np.float32
+    )
 
 
 def _axis(coords_m: np.ndarray, cell_m: float, offset_m: float) -> tuple[np.ndarray, np.ndarray, int, int]:
@@ -83,7 +89,7 @@ def value_noise_points(xy_m: np.ndarray, cell_m: float, seed: int) -> np.ndarray
 
 @dataclass(frozen=True)
 class Fbm:
-    """Fractal sum of value-noise octaves: cell_m of the coarsest octave, each next one `lacunarity` finer with
+    """Fractal sum of value-noise octaves: cell_m of the coarsest octave, each next one `lacunarity` finer,
     amplitude x `gain`. Normalized so that the amplitudes sum to 1 (values within [-1,1], std about 0.3)."""
 
     cell_m: float
@@ -123,34 +129,83 @@ def _lerp_axis(coords_m: np.ndarray, nodes0_m: float, step_m: float, n: int) -> 
 
 
 def coarse_grid(
-    xs_m: np.ndarray, ys_m: np.ndarray, node_m: float, fields: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    xs_m: np.ndarray,
+    ys_m: np.ndarray,
+    node_m: float,
+    fields: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    exact: bool = False,
 ) -> np.ndarray:
     """Evaluate smooth fields on world-aligned nodes (multiples of node_m) and interpolate bilinearly to the
     grid xs_m (W,) x ys_m (H,) (ys north to south). Tiling-invariant because the nodes are fixed in the world.
 
-    fields(xn (w,), yn (h,)) -> (C,h,w) or (h,w) float32. Returns (C,H,W) or (H,W) float32.
+    fields(xn (w,), yn (h,)) -> (C,h,w) or (h,w) float32. Returns C (H,W) arrays (list or (C,H,W)) or (H,W)
+    float32.
+    exact=False interpolates with cv2.remap (weights quantized to 1/32 node: fine for appearance); exact=True
+    in float32 numpy (for heights, where quantized weights would make terraces).
     """
     xn = node_m * np.arange(np.floor(xs_m.min() / node_m) - 1, np.ceil(xs_m.max() / node_m) + 2)
     yn = node_m * np.arange(np.ceil(ys_m.max() / node_m) + 1, np.floor(ys_m.min() / node_m) - 2, -1)
-    f = fields(xn, yn)
-    ix, fx = _lerp_axis(xs_m, xn[0], node_m, len(xn))
-    iy, fy = _lerp_axis(yn[0] - np.asarray(ys_m, dtype=np.float64), 0.0, node_m, len(yn))
-    a = f[..., ix] * (1 - fx) + f[..., ix + 1] * fx
-    return a[..., iy, :] * (1 - fy)[:, None] + a[..., iy + 1, :] * fy[:, None]
+    f = np.asarray(fields(xn, yn), np.float32)
+    if exact:
+        ix, fx = _lerp_axis(xs_m, xn[0], node_m, len(xn))
+        iy, fy = _lerp_axis(yn[0] - np.asarray(ys_m, dtype=np.float64), 0.0, node_m, len(yn))
+        a = f[..., ix] * (1 - fx) + f[..., ix + 1] * fx
+        return a[..., iy, :] * (1 - fy)[:, None] + a[..., iy + 1, :] * fy[:, None]
+    # bilinear look-up with cv2.remap (node coordinates of every pixel centre; border nodes are included)
+    mx = ((np.asarray(xs_m, dtype=np.float64) - xn[0]) / node_m).astype(np.float32)
+    my = ((yn[0] - np.asarray(ys_m, dtype=np.float64)) / node_m).astype(np.float32)
+    map_x = np.broadcast_to(mx[None, :], (len(ys_m), len(xs_m)))
+    map_y = np.broadcast_to(my[:, None], (len(ys_m), len(xs_m)))
+    map_x, map_y = cv2.convertMaps(np.ascontiguousarray(map_x), np.ascontiguousarray(map_y), cv2.CV_16SC2)
+
+    def one(a: np.ndarray) -> np.ndarray:
+        return cv2.remap(a, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    if f.ndim == 2:
+        return one(f)
+    return [one(np.ascontiguousarray(c)) for c in f]  # a list: stacking would copy (C,H,W) again
 
 
 # ----------------------------------------------------------------------------------------------------------
 # Height grid
 
 
-def _hills(cfg: TerrainConfig, xs: np.ndarray, ys: np.ndarray, seed: int) -> np.ndarray:
-    """Large-scale relief (H,W) float32 metres, zero mean: fBm hills plus a ridged octave for mountain crests."""
+def _hill_specs(cfg: TerrainConfig, seed: int) -> tuple[Fbm, Fbm]:
     base = Fbm(cfg.hill_wavelength_m * 0.55, 4, noise_seed(seed, "hills"), gain=0.42)
     ridge = Fbm(cfg.hill_wavelength_m * 0.8, 2, noise_seed(seed, "ridge"), gain=0.4)
+    return base, ridge
+
+
+@functools.lru_cache(maxsize=32)
+def _hill_scale(cfg: TerrainConfig, seed: int) -> tuple[float, float]:
+    """(offset, gain) mapping the raw hill field to metres: its 1-99 percentile range over a 40 x 40 hill
+    wavelength area around the origin becomes relief_m. Fixed per world, independent of any canvas, so the
+    route can be laid on the hills before the world's extent is known."""
+    base, ridge = _hill_specs(cfg, seed)
+    half = 20.0 * cfg.hill_wavelength_m
+    g = np.linspace(-half, half, 240)
+    xy = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
+    z = base.points(xy) + 0.35 * (0.5 - np.abs(ridge.points(xy)))
+    lo, hi = np.percentile(z, [1.0, 99.0])
+    return float(0.5 * (lo + hi)), float(cfg.relief_m / max(hi - lo, 1e-6))
+
+
+def hills_points(cfg: TerrainConfig, seed: int, xy_m: np.ndarray) -> np.ndarray:
+    """Large-scale relief (N,) metres at points (N,2) (no trails, no roughness)."""
+    base, ridge = _hill_specs(cfg, seed)
+    off, gain = _hill_scale(cfg, seed)
+    return (base.points(xy_m) + 0.35 * (0.5 - np.abs(ridge.points(xy_m))) - off) * gain
+
+
+def _hills(cfg: TerrainConfig, xs: np.ndarray, ys: np.ndarray, seed: int) -> np.ndarray:
+    """Large-scale relief (H,W) float32 metres: fBm hills plus a ridged octave for mountain crests."""
+    base, ridge = _hill_specs(cfg, seed)
+    off, gain = _hill_scale(cfg, seed)
     step = max(2.0, cfg.hill_wavelength_m / 80.0)
-    z = coarse_grid(xs, ys, step, lambda xn, yn: base.grid(xn, yn) + 0.35 * (0.5 - np.abs(ridge.grid(xn, yn))))
-    lo, hi = np.percentile(z[:: 7, :: 7], [1.0, 99.0])
-    return ((z - 0.5 * (lo + hi)) * np.float32(cfg.relief_m / max(hi - lo, 1e-6))).astype(np.float32)
+    z = coarse_grid(
+        xs, ys, step, lambda xn, yn: base.grid(xn, yn) + 0.35 * (0.5 - np.abs(ridge.grid(xn, yn))), exact=True
+    )
+    return ((z - np.float32(off)) * np.float32(gain)).astype(np.float32)
 
 
 def _roughness(cfg: TerrainConfig, xs: np.ndarray, ys: np.ndarray, seed: int) -> np.ndarray:
@@ -211,22 +266,25 @@ def road_profiles(
         ds = float(np.mean(seg)) if len(seg) else 1.0
         s = np.concatenate([[0.0], np.cumsum(seg)])
         z = ndimage.gaussian_filter1d(_bilinear(base_m, canvas, xy), sigma=15.0 / ds, mode="nearest")
+        pins = np.zeros(0, np.intp)
+        pin_z = np.zeros(0)
         if done_xy:
-            from scipy.spatial import cKDTree
-
             pts, zs = np.concatenate(done_xy), np.concatenate(done_z)
             d, k = cKDTree(pts).query(xy)
-            near = d < width + 4.0
-            if near.any():
-                # correction pinned where the trails meet, decaying with the distance along this trail
-                corr = np.zeros(len(xy))
-                wsum = np.zeros(len(xy))
-                for i in np.flatnonzero(near)[:: max(1, int(near.sum()) // 50)]:
-                    w = np.exp(-np.abs(s - s[i]) / 40.0)
-                    corr += w * (zs[k[i]] - z[i])
-                    wsum += w
-                z = z + corr / np.maximum(wsum, 1.0)
+            near = np.flatnonzero(d < width + 4.0)
+            if len(near):
+                # pinned where the trails meet; the correction decays with the distance along this trail
+                pins = near[:: max(1, len(near) // 50)]
+                pin_z = zs[k[pins]]
+                w = np.exp(-np.abs(s[:, None] - s[pins][None, :]) / 40.0)  # (N, P)
+                z = z + (w * (pin_z - z[pins])[None, :]).sum(axis=1) / np.maximum(w.sum(axis=1), 1.0)
         z = _lipschitz(z, MAX_TRAIL_GRADE * ds)
+        if len(pins):
+            # honour the pins exactly: clip into the grade cones around them (still grade-limited)
+            cone = MAX_TRAIL_GRADE * np.abs(s[:, None] - s[pins][None, :])
+            z = np.minimum(
+                np.maximum(z, (pin_z[None, :] - cone).max(axis=1)), (pin_z[None, :] + cone).min(axis=1)
+            )
         profiles.append(z.astype(np.float32))
         done_xy.append(xy)
         done_z.append(z)
@@ -280,7 +338,8 @@ def height_grid(
 ) -> np.ndarray:
     """Terrain heights (H,W) float32 metres over `canvas` (north-up, map frame), trails cut in.
 
-    Hills: fBm of wavelength hill_wavelength_m scaled to relief_m peak-to-trough (1-99 percentile) plus a ridged
+    Hills: fBm of wavelength hill_wavelength_m scaled to relief_m peak-to-trough (1-99 percentile), plus a
+    ridged
     octave; roughness: bumps of std roughness_m, damped to a quarter on the trails (compacted). Processed in
     row blocks to bound memory."""
     xs, ys = canvas.pixel_centers_map_m()

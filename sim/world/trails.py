@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,8 +82,22 @@ def _wiggle(cfg: TrailsConfig, rng: np.random.Generator, sign: float) -> _Seg:
     return _Seg(prof, False)
 
 
-def _grow_route(cfg: TrailsConfig, rng: np.random.Generator) -> np.ndarray:
-    """The planned route (N,2) at 1 m spacing, starting at the map origin, exactly route_length_m long."""
+HeightFn = Callable[[np.ndarray], np.ndarray]
+GRADE_COMFORT = 0.08  # candidate segments are penalized for grades beyond this (trails follow contours)
+
+
+def _grade_penalty(height_fn: HeightFn | None, pts: np.ndarray) -> float:
+    """Mean excess grade (over GRADE_COMFORT) along a candidate, measured over 10 m steps."""
+    if height_fn is None or len(pts) < 12:
+        return 0.0
+    z = height_fn(pts[::10])
+    g = np.abs(np.diff(z)) / 10.0
+    return float(np.mean(np.maximum(g - GRADE_COMFORT, 0.0)))
+
+
+def _grow_route(cfg: TrailsConfig, rng: np.random.Generator, height_fn: HeightFn | None = None) -> np.ndarray:
+    """The planned route (N,2) at 1 m spacing, starting at the map origin, exactly route_length_m long.
+    With height_fn (terrain height at (N,2) points), segments that climb steeply are avoided."""
     total = cfg.route_length_m
     half_box = max(40.0, 0.5 * math.sqrt(total * LANE_SPACING_M))
     clearance = float(np.clip(0.12 * half_box, 20.0, 55.0))
@@ -92,8 +107,12 @@ def _grow_route(cfg: TrailsConfig, rng: np.random.Generator) -> np.ndarray:
     segs: list[tuple[np.ndarray, float, bool]] = []  # (points, end heading, straight)
     pts_all = [np.zeros((1, 2))]
     length, straight_len = 0.0, 0.0
-    backtracks = 0
+    backtracks = stuck = 0
+    best_length = 0.0
+    clearance0 = clearance
     occupancy_cell = max(30.0, half_box / 12.0)
+    g = np.arange(-half_box + 0.5 * occupancy_cell, half_box, occupancy_cell)
+    box_cells = center + np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
 
     def laid() -> np.ndarray:
         return np.concatenate(pts_all)
@@ -107,6 +126,12 @@ def _grow_route(cfg: TrailsConfig, rng: np.random.Generator) -> np.ndarray:
         excl = int(2.5 * clearance)
         tree = cKDTree(route[:-excl]) if len(route) > excl + 1 else None
         occ = {tuple(k) for k in np.floor(route[::10] / occupancy_cell).astype(int)}
+        # free space: box cells far from the route laid so far; the route heads for the nearest of them
+        free = box_cells
+        if tree is not None or len(route) > 1:
+            dfree = cKDTree(route).query(box_cells, distance_upper_bound=1.5 * clearance)[0]
+            free = box_cells[np.isinf(dfree)]
+        free_tree = cKDTree(free) if len(free) else None
         best, best_score = None, math.inf
         for _ in range(14):
             sign = float(rng.choice([-1.0, 1.0]))
@@ -121,7 +146,7 @@ def _grow_route(cfg: TrailsConfig, rng: np.random.Generator) -> np.ndarray:
                 continue
             # look a little ahead: the end must leave room to continue
             ahead = pts[-1] + np.outer(np.arange(5, int(clearance) + 5, 5), [math.cos(h1), math.sin(h1)])
-            probe = np.concatenate([pts[:: 2], ahead])
+            probe = np.concatenate([pts[::2], ahead])
             if tree is not None and (tree.query(probe, distance_upper_bound=clearance)[0] < clearance).any():
                 continue
             out = np.maximum(np.abs(probe - center) - half_box, 0.0).max(axis=1)
@@ -131,7 +156,10 @@ def _grow_route(cfg: TrailsConfig, rng: np.random.Generator) -> np.ndarray:
             facing = -math.cos(h1 - math.atan2(to_center[1], to_center[0])) * (
                 np.linalg.norm(to_center) / half_box
             )
-            score = float(out.sum()) / len(probe) * 5.0 + 2.0 * revisit + 0.8 * facing + rng.uniform(0, 0.3)
+            score = float(out.sum()) / len(probe) * 5.0 + 2.0 * revisit + 0.3 * facing + rng.uniform(0, 0.3)
+            if free_tree is not None:
+                score += 2.0 * float(free_tree.query(pts[-1])[0]) / half_box
+            score += 25.0 * _grade_penalty(height_fn, pts)
             if seg.straight != want_straight:
                 score += 0.5
             if score < best_score:
@@ -139,15 +167,18 @@ def _grow_route(cfg: TrailsConfig, rng: np.random.Generator) -> np.ndarray:
         if best is None:
             # stuck: drop the last segment(s) and try again; relax the clearance if it keeps happening
             backtracks += 1
-            if backtracks % 25 == 0:
-                clearance *= 0.85
+            stuck += 1
+            if backtracks % 25 == 0 and clearance > 0.5 * clearance0:
+                clearance *= 0.9
                 log.debug("route growth stuck %d times; clearance now %.1f m", backtracks, clearance)
-            if backtracks > 400:
+            if backtracks % 100 == 0:
+                log.debug("route growth: %d backtracks at %.0f m", backtracks, length)
+            if backtracks > 1500:
                 raise RuntimeError(
                     f"could not lay a {total:.0f} m route without crossing itself; lower trails.curvature "
                     "or trails.straight_length_m"
                 )
-            for _ in range(min(len(segs), 1 + backtracks % 3)):
+            for _ in range(min(len(segs), 1 + stuck // 2)):
                 pts_old, _, st = segs.pop()
                 pts_all.pop()
                 length -= len(pts_old) * STEP_M
@@ -160,6 +191,8 @@ def _grow_route(cfg: TrailsConfig, rng: np.random.Generator) -> np.ndarray:
         length += len(pts) * STEP_M
         if st:
             straight_len += len(pts) * STEP_M
+        if length > best_length + 50.0:  # real progress: forget the dead ends behind
+            best_length, stuck = length, 0
     route = laid()
     # cut at exactly `total` metres of arc length and resample at 1 m
     seg = np.linalg.norm(np.diff(route, axis=0), axis=1)
@@ -194,7 +227,9 @@ def _side_trails(
         for _attempt in range(6):
             i = int(rng.uniform(edges[j], edges[j + 1]))
             i = min(max(i, 1), n - 2)
-            th = math.atan2(tangent[i, 1], tangent[i, 0]) + rng.choice([-1, 1]) * math.radians(rng.uniform(35, 90))
+            th = math.atan2(tangent[i, 1], tangent[i, 0]) + rng.choice([-1, 1]) * math.radians(
+                rng.uniform(35, 90)
+            )
             length = rng.uniform(60.0, 300.0) * min(1.0, cfg.route_length_m / 400.0 + 0.3)
             m = max(20, int(length))
             kappa = rng.uniform(0.002, 0.01) * np.sin(np.arange(m) / rng.uniform(40, 120) + rng.uniform(0, 6))
@@ -253,19 +288,31 @@ def _parallel_trails(
     return out
 
 
-def generate_trails(cfg: TrailsConfig, rng: np.random.Generator, margin_m: float) -> tuple[Trail, ...]:
+def generate_trails(
+    cfg: TrailsConfig, rng: np.random.Generator, margin_m: float, height_fn: HeightFn | None = None
+) -> tuple[Trail, ...]:
     """The trail network, route first (kind ROUTE), then side trails (SIDE) and distractors (PARALLEL).
 
     Map frame, metres; the route starts at the origin and is exactly `route_length_m` long at 1 m spacing.
-    Other trails stay within the route's bounding box plus margin_m minus 5 m, so they lie on the map."""
-    route = _grow_route(cfg, rng)
+    Other trails stay within the route's bounding box plus margin_m minus 5 m, so they lie on the map.
+    height_fn: terrain height (N,) at (N,2) map points, to lay the route along the hills, not over them."""
+    route = _grow_route(cfg, rng, height_fn)
     lo = route.min(axis=0) - margin_m + 5.0
     hi = route.max(axis=0) + margin_m - 5.0
     trails = [Trail(route, cfg.trail_width_m, TrailKind.ROUTE)]
-    trails += [Trail(resample_polyline(p), cfg.side_trail_width_m, TrailKind.SIDE)
-               for p in _side_trails(cfg, route, lo, hi, rng)]
-    trails += [Trail(p, cfg.side_trail_width_m, TrailKind.PARALLEL) for p in _parallel_trails(cfg, route, lo, hi, rng)]
-    log.info("trails: route %.0f m, %d side, %d parallel; bbox %.0f x %.0f m", polyline_length(route),
-             sum(t.kind == TrailKind.SIDE for t in trails), sum(t.kind == TrailKind.PARALLEL for t in trails),
-             *(route.max(axis=0) - route.min(axis=0)))
+    trails += [
+        Trail(resample_polyline(p), cfg.side_trail_width_m, TrailKind.SIDE)
+        for p in _side_trails(cfg, route, lo, hi, rng)
+    ]
+    trails += [
+        Trail(p, cfg.side_trail_width_m, TrailKind.PARALLEL)
+        for p in _parallel_trails(cfg, route, lo, hi, rng)
+    ]
+    log.info(
+        "trails: route %.0f m, %d side, %d parallel; bbox %.0f x %.0f m",
+        polyline_length(route),
+        sum(t.kind == TrailKind.SIDE for t in trails),
+        sum(t.kind == TrailKind.PARALLEL for t in trails),
+        *(route.max(axis=0) - route.min(axis=0)),
+    )
     return tuple(trails)

@@ -1,0 +1,244 @@
+"""export_world(world, out_dir): the files of `simimap world` — satellite map, georeference, route, previews.
+
+Written into out_dir:
+  satellite.png          the orthophoto at satellite.m_per_px, north-up (streamed band by band: memory stays
+                         one band of tiles, whatever the map size)
+  satellite.json         georeference: EPSG, GDAL affine (pixel corners, UTM metres), size, map-frame origin
+  satellite.pgw, .prj    the same as an ESRI world file + WKT, so GIS tools place the PNG
+  route.geojson          the route (and every trail) in WGS84 lon/lat, through pyproj
+  preview_strip.png      one place (a junction) as: satellite, summer, autumn, winter, IR day, IR night
+  preview_<view>.png     each panel of the strip alone
+  satellite_preview.png  the whole map downsampled (<= 1600 px), the route drawn on it (README picture)
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import struct
+import zlib
+from pathlib import Path
+
+import cv2
+import numpy as np
+from pyproj import CRS
+
+from sim.scenario import Season, TimeOfDay
+from sim.world.appearance import render_ground
+from sim.world.model import TrailKind, World
+from sim.world.orthophoto import TILE_PX, render_orthophoto, satellite_canvas
+from simimap.geo import MapCanvas
+from simimap.types import Modality
+
+log = logging.getLogger(__name__)
+
+PREVIEW_MAX_PX = 1600
+PREVIEW_SIZE_M = 60.0
+PREVIEW_M_PER_PX = 0.1
+
+
+class PngStreamWriter:
+    """Writes an 8-bit RGB PNG row band by row band (zlib stream, 'Up' filter), never holding the image."""
+
+    def __init__(self, path: Path, width_px: int, height_px: int, level: int = 3) -> None:
+        self.path, self.width, self.height = path, width_px, height_px
+        self._f = open(path, "wb")  # noqa: SIM115 (closed in close())
+        self._f.write(b"\x89PNG\r\n\x1a\n")
+        self._chunk(b"IHDR", struct.pack(">IIBBBBB", width_px, height_px, 8, 2, 0, 0, 0))
+        self._z = zlib.compressobj(level)
+        self._prev = np.zeros((1, width_px, 3), np.uint8)
+        self._rows = 0
+
+    def _chunk(self, kind: bytes, data: bytes) -> None:
+        self._f.write(struct.pack(">I", len(data)) + kind + data)
+        self._f.write(struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF))
+
+    def write_rows(self, rows: np.ndarray) -> None:
+        """rows: (n, width, 3) uint8, the next n rows from the top."""
+        if rows.shape[1:] != (self.width, 3) or rows.dtype != np.uint8:
+            raise ValueError(f"rows must be (n, {self.width}, 3) uint8, got {rows.shape} {rows.dtype}")
+        up = rows - np.concatenate([self._prev, rows[:-1]])  # uint8 wraps: PNG filter type 2 ("Up")
+        self._prev = rows[-1:].copy()
+        raw = np.concatenate([np.full((len(rows), 1), 2, np.uint8), up.reshape(len(rows), -1)], axis=1)
+        data = self._z.compress(raw.tobytes())
+        if data:
+            self._chunk(b"IDAT", data)
+        self._rows += len(rows)
+
+    def abort(self) -> None:
+        """Close and delete an unfinished file."""
+        self._f.close()
+        self.path.unlink(missing_ok=True)
+
+    def close(self) -> None:
+        if self._rows != self.height:
+            self._f.close()
+            raise ValueError(f"{self.path}: wrote {self._rows} rows of {self.height}")
+        self._chunk(b"IDAT", self._z.flush())
+        self._chunk(b"IEND", b"")
+        self._f.close()
+
+
+def _write_png(path: Path, rgb: np.ndarray) -> Path:
+    if not cv2.imwrite(str(path), np.ascontiguousarray(rgb[..., ::-1])):
+        raise OSError(f"could not write {path}")
+    return path
+
+
+def georeference(world: World, canvas: MapCanvas) -> dict:
+    """The satellite map's georeference as a JSON-able dict (GDAL affine of pixel corners, UTM metres)."""
+    gt = canvas.geotransform(world.geo)
+    return {
+        "epsg": world.geo.epsg,
+        "crs": f"EPSG:{world.geo.epsg}",
+        "geotransform": list(gt),
+        "geotransform_doc": "GDAL: x_utm = gt[0] + col*gt[1] + row*gt[2]; "
+        "y_utm = gt[3] + col*gt[4] + row*gt[5]"
+        " (pixel corners; pixel centres at col+0.5, row+0.5)",
+        "width_px": canvas.width_px,
+        "height_px": canvas.height_px,
+        "m_per_px": canvas.m_per_px,
+        "map_origin_utm_m": [world.geo.origin_easting_m, world.geo.origin_northing_m],
+        "map_canvas": {"x_min_m": canvas.x_min_m, "y_max_m": canvas.y_max_m},
+        "capture_season": world.scenario.satellite.capture_season.value,
+        "scene": world.scenario.name,
+        "seed": world.scenario.seed,
+    }
+
+
+def route_geojson(world: World) -> dict:
+    """GeoJSON FeatureCollection (RFC 7946: WGS84 lon/lat) of the route, its start and goal, all trails."""
+
+    def line(xy: np.ndarray) -> list[list[float]]:
+        return [[round(float(a), 8), round(float(b), 8)] for a, b in world.geo.map_to_lonlat(xy)]
+
+    feats = []
+    for i, t in enumerate(world.trails):
+        seg = np.linalg.norm(np.diff(t.xy_map_m, axis=0), axis=1).sum()
+        feats.append(
+            {
+                "type": "Feature",
+                "geometry": {"type": "LineString", "coordinates": line(t.xy_map_m)},
+                "properties": {
+                    "kind": TrailKind(t.kind).name.lower(),
+                    "index": i,
+                    "width_m": t.width_m,
+                    "length_m": round(float(seg), 2),
+                },
+            }
+        )
+    for name, p in (("start", world.route_xy_map_m[0]), ("goal", world.route_xy_map_m[-1])):
+        feats.append(
+            {
+                "type": "Feature",
+                "geometry": {"type": "Point", "coordinates": line(p[None])[0]},
+                "properties": {"kind": name},
+            }
+        )
+    return {"type": "FeatureCollection", "name": f"{world.scenario.name}_route", "features": feats}
+
+
+def preview_place(world: World) -> np.ndarray:
+    """(2,) map point of the previews: the junction nearest the middle of the route (else the middle)."""
+    mid = world.route_xy_map_m[len(world.route_xy_map_m) // 2]
+    starts = [t.xy_map_m[0] for t in world.trails if t.kind == TrailKind.SIDE]
+    if not starts:
+        return mid
+    starts = np.array(starts)
+    return starts[np.argmin(np.linalg.norm(starts - mid, axis=1))]
+
+
+def preview_panels(world: World, center_xy_map_m: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """name -> (H,W,3) uint8 views of one 60 m place at 0.1 m/px: the satellite, each season, IR day/night."""
+    c = preview_place(world) if center_xy_map_m is None else np.asarray(center_xy_map_m)
+    n = int(PREVIEW_SIZE_M / PREVIEW_M_PER_PX)
+    canvas = MapCanvas.around(c, n, PREVIEW_M_PER_PX)
+    sat = satellite_canvas(world)
+    sat_view = render_orthophoto(world, MapCanvas.around(c, int(PREVIEW_SIZE_M / sat.m_per_px), sat.m_per_px))
+    panels = {"satellite": cv2.resize(sat_view, (n, n), interpolation=cv2.INTER_LINEAR)}
+    for s in Season:
+        panels[s.value] = render_ground(world, canvas, s, TimeOfDay.DAY, Modality.RGB)
+    drive = world.scenario.drive.season
+    panels["ir_day"] = render_ground(world, canvas, drive, TimeOfDay.DAY, Modality.IR)
+    panels["ir_night"] = render_ground(world, canvas, drive, TimeOfDay.NIGHT, Modality.IR)
+    return panels
+
+
+def _label(img: np.ndarray, text: str) -> np.ndarray:
+    out = img.copy()
+    cv2.rectangle(out, (0, 0), (12 + 13 * len(text), 30), (0, 0, 0), -1)
+    cv2.putText(out, text, (6, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
+    return out
+
+
+def export_world(world: World, out_dir: str | Path) -> list[Path]:
+    """Write the satellite map, its georeference, the route and previews into out_dir; returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    canvas = satellite_canvas(world)
+    paths: list[Path] = []
+
+    # satellite map, streamed band by band; the downsampled preview is assembled on the way
+    factor = max(1, math.ceil(max(canvas.width_px, canvas.height_px) / PREVIEW_MAX_PX))
+    band = (TILE_PX // factor) * factor
+    small = np.zeros((math.ceil(canvas.height_px / factor), math.ceil(canvas.width_px / factor), 3), np.uint8)
+    png = PngStreamWriter(out / "satellite.png", canvas.width_px, canvas.height_px)
+    try:
+        for r0 in range(0, canvas.height_px, band):
+            h = min(band, canvas.height_px - r0)
+            rows = np.empty((h, canvas.width_px, 3), np.uint8)
+            for c0 in range(0, canvas.width_px, band):
+                w = min(band, canvas.width_px - c0)
+                rows[:, c0 : c0 + w] = render_orthophoto(world, canvas.sub_canvas(c0, r0, w, h))
+            png.write_rows(rows)
+            sh, sw = math.ceil(h / factor), small.shape[1]
+            small[r0 // factor : r0 // factor + sh] = cv2.resize(rows, (sw, sh), interpolation=cv2.INTER_AREA)
+            log.info("satellite.png: %d/%d rows", r0 + h, canvas.height_px)
+        png.close()
+    except BaseException:
+        png.abort()
+        raise
+    paths.append(png.path)
+
+    geo = georeference(world, canvas)
+    p = out / "satellite.json"
+    p.write_text(json.dumps(geo, indent=2))
+    paths.append(p)
+    gt = geo["geotransform"]
+    p = out / "satellite.pgw"  # ESRI world file: pixel size, rotations, centre of the upper-left pixel
+    p.write_text(
+        "\n".join(f"{v:.6f}" for v in (gt[1], gt[4], gt[2], gt[5], gt[0] + 0.5 * gt[1], gt[3] + 0.5 * gt[5]))
+        + "\n"
+    )
+    paths.append(p)
+    p = out / "satellite.prj"
+    p.write_text(CRS.from_epsg(world.geo.epsg).to_wkt(version="WKT1_ESRI"))
+    paths.append(p)
+
+    p = out / "route.geojson"
+    p.write_text(json.dumps(route_geojson(world)))
+    paths.append(p)
+
+    # the whole map with the route drawn
+    small_canvas = MapCanvas(
+        canvas.x_min_m, canvas.y_max_m, canvas.m_per_px * factor, small.shape[1], small.shape[0]
+    )
+    pts = np.rint(small_canvas.map_to_px(world.route_xy_map_m) * 16).astype(np.int32).reshape(-1, 1, 2)
+    lw = max(2, small.shape[1] // 500)
+    cv2.polylines(small, [pts], False, (230, 30, 30), lw, cv2.LINE_AA, shift=4)
+    for xy, col in ((world.route_xy_map_m[0], (40, 220, 40)), (world.route_xy_map_m[-1], (250, 220, 30))):
+        cp = np.rint(small_canvas.map_to_px(xy)).astype(int)
+        cv2.circle(small, (int(cp[0]), int(cp[1])), 4 * lw, col, -1, cv2.LINE_AA)
+    paths.append(_write_png(out / "satellite_preview.png", small))
+
+    panels = preview_panels(world)
+    for name, img in panels.items():
+        paths.append(_write_png(out / f"preview_{name}.png", img))
+    gap = np.full((next(iter(panels.values())).shape[0], 6, 3), 255, np.uint8)
+    strip = []
+    for name, img in panels.items():
+        strip += [_label(img, name.replace("_", " ")), gap]
+    paths.append(_write_png(out / "preview_strip.png", np.concatenate(strip[:-1], axis=1)))
+    log.info("exported %d files to %s", len(paths), out)
+    return paths
