@@ -303,7 +303,9 @@ class LidarInertialOdometry:
         # the output is A @ T with A = T_odom_reg, the roll/pitch rotation that makes z up (gravity filter).
         self._T = np.eye(4)  # T_reg_base at the last frame
         self._A = np.eye(4)  # T_odom_reg (rotation only)
-        self._g_reg = np.zeros(3)  # filtered gravity direction (specific force at rest) in the registration frame
+        self._g_reg = np.zeros(
+            3
+        )  # filtered gravity direction (specific force at rest) in the registration frame
         self._g_count = 0
         self._t_last: float | None = None
         self._v_base = np.zeros(3)  # body-frame velocity, m/s
@@ -406,7 +408,13 @@ class LidarInertialOdometry:
             p_base, t_pt, ring = usable
             # deskew with the gyro only (velocity unknown yet)
             prop = ImuPropagation.integrate(
-                float(t_pt.min()), t, frame.imu, self._R_base_imu, self._gyro_bias, self._omega_base, self._v_base
+                float(t_pt.min()),
+                t,
+                frame.imu,
+                self._R_base_imu,
+                self._gyro_bias,
+                self._omega_base,
+                self._v_base,
             )
             pts = prop.deskew(p_base, t_pt) if self.cfg.deskew else p_base
             self.last_deskewed_base_m = pts
@@ -418,11 +426,19 @@ class LidarInertialOdometry:
         T_prev = self._T.copy()
         health = Health.OK
         if not np.isfinite(dt) or dt <= 0.0:
-            log.warning("frame %d: time %.3f s not after the previous frame (%.3f s); ignored", frame.index, t,
-                        self._t_last)
-            return OdometryOutput(t, self._A @ self._T, Pose2(0.0, 0.0, 0.0), np.eye(3) * 1e-6, Health.DEGRADED)
+            log.warning(
+                "frame %d: time %.3f s not after the previous frame (%.3f s); ignored",
+                frame.index,
+                t,
+                self._t_last,
+            )
+            return OdometryOutput(
+                t, self._A @ self._T, Pose2(0.0, 0.0, 0.0), np.eye(3) * 1e-6, Health.DEGRADED
+            )
         if dt > c.max_gap_factor * self._period_s:
-            log.warning("frame %d: %.3f s since the previous frame (a gap): predicting with the IMU", frame.index, dt)
+            log.warning(
+                "frame %d: %.3f s since the previous frame (a gap): predicting with the IMU", frame.index, dt
+            )
             health = Health.DEGRADED
 
         t_start = self._t_last
@@ -454,16 +470,27 @@ class LidarInertialOdometry:
             source = voxel_down_sample(down, self._kcfg.mapping.voxel_size * 1.5)
             sigma = self._threshold.get_threshold()
             T_icp = self._registration.align_points_to_map(
-                points=source, voxel_map=self._local_map, initial_guess=T_pred,
-                max_correspondance_distance=3.0 * sigma, kernel=sigma,
+                points=source,
+                voxel_map=self._local_map,
+                initial_guess=T_pred,
+                max_correspondance_distance=3.0 * sigma,
+                kernel=sigma,
             )
             dev = _inv(T_pred) @ T_icp
             dev_m = float(np.linalg.norm(dev[:3, 3]))
             dev_deg = float(np.degrees(np.linalg.norm(so3_log(dev[:3, :3]))))
             gate = dt / self._period_s
-            if not np.all(np.isfinite(T_icp)) or dev_m > c.max_deviation_m * gate or dev_deg > c.max_deviation_deg * gate:
-                log.warning("frame %d: ICP departs %.2f m / %.2f deg from the IMU prediction: rejected",
-                            frame.index, dev_m, dev_deg)
+            if (
+                not np.all(np.isfinite(T_icp))
+                or dev_m > c.max_deviation_m * gate
+                or dev_deg > c.max_deviation_deg * gate
+            ):
+                log.warning(
+                    "frame %d: ICP departs %.2f m / %.2f deg from the IMU prediction: rejected",
+                    frame.index,
+                    dev_m,
+                    dev_deg,
+                )
                 health = Health.DEGRADED
             else:
                 self._threshold.update_model_deviation(dev)
@@ -496,8 +523,9 @@ class LidarInertialOdometry:
         self._frames += 1
         return self._output(t, T_prev, health, info_xy)
 
-    def _fuse(self, T_pred: np.ndarray, T_icp: np.ndarray, dt: float, source: np.ndarray,
-              down: np.ndarray) -> np.ndarray:
+    def _fuse(
+        self, T_pred: np.ndarray, T_icp: np.ndarray, dt: float, source: np.ndarray, down: np.ndarray
+    ) -> np.ndarray:
         """Blend the ICP pose with the IMU prediction and update the gyro bias.
 
         Rotation: complementary filter, R = R_pred exp(w log(R_pred^T R_icp)) (gyro at high frequency, ICP at low
@@ -531,7 +559,9 @@ class LidarInertialOdometry:
                     t_new -= (1.0 - trust) * (corr @ v) * v
         return _se3(R_new, t_new)
 
-    def _update_gravity(self, R_reg_base: np.ndarray, d: np.ndarray, dt: float, f_mean: np.ndarray | None) -> None:
+    def _update_gravity(
+        self, R_reg_base: np.ndarray, d: np.ndarray, dt: float, f_mean: np.ndarray | None
+    ) -> None:
         """Roll/pitch from gravity: filter the accelerometer's "up" in the registration frame and rotate the
         output so that it is +z (the odometry frame's z is up).
 
@@ -568,8 +598,9 @@ class LidarInertialOdometry:
         if not first:
             dt = t - self._t_last
             if not np.isfinite(dt) or dt <= 0.0:
-                return OdometryOutput(t, self._T.copy(), Pose2(0.0, 0.0, 0.0), np.eye(3) * 1e-6,
-                                      Health.DEGRADED)
+                return OdometryOutput(
+                    t, self._T.copy(), Pose2(0.0, 0.0, 0.0), np.eye(3) * 1e-6, Health.DEGRADED
+                )
             if dt > self.cfg.max_gap_factor * self._period_s:
                 health = Health.DEGRADED
         if usable is None:

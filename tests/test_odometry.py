@@ -44,11 +44,13 @@ class SyntheticWorld:
     """Ground heights + tree trunks (x, y, radius), 8 m tall."""
 
     def __init__(self, rng: np.random.Generator, n_trees: int = 600, extent_m: float = 90.0) -> None:
-        self.trees = np.column_stack([
-            rng.uniform(-extent_m, extent_m, n_trees),
-            rng.uniform(-extent_m, extent_m, n_trees),
-            rng.uniform(0.2, 0.5, n_trees),
-        ])
+        self.trees = np.column_stack(
+            [
+                rng.uniform(-extent_m, extent_m, n_trees),
+                rng.uniform(-extent_m, extent_m, n_trees),
+                rng.uniform(0.2, 0.5, n_trees),
+            ]
+        )
 
     def cast(self, o: np.ndarray, d: np.ndarray, n_beams: int, max_range_m: float = 80.0) -> np.ndarray:
         """Ranges (N,) of rays o (N,3) + s d (N,3) (unit d, beam-major order, N = n_beams x columns); inf for a
@@ -128,8 +130,9 @@ def true_pose(t: np.ndarray, yaw_rate: float = 0.15, speed: float = 5.0, vib_deg
 def make_rig() -> SensorRig:
     T_bl = np.eye(4)
     T_bl[2, 3] = LIDAR_HEIGHT_M
-    lidar = LidarModel(T_base_lidar=T_bl, beams=BEAMS, azimuth_steps=COLS, rate_hz=RATE_HZ, max_range_m=80.0,
-                       min_range_m=1.0)
+    lidar = LidarModel(
+        T_base_lidar=T_bl, beams=BEAMS, azimuth_steps=COLS, rate_hz=RATE_HZ, max_range_m=80.0, min_range_m=1.0
+    )
     return SensorRig(lidar=lidar, cameras=(), T_base_imu=np.eye(4), imu_rate_hz=IMU_HZ)
 
 
@@ -189,9 +192,15 @@ class SyntheticDrive:
     def _frame(self, k: int, distort: bool) -> Frame:
         t = (k + 1) / RATE_HZ
         T = self.pose(t)[0]
-        return Frame(index=k, t_s=t, scan=self.scan(t, distort), images=(),
-                     imu=self.imu(t - 1 / RATE_HZ, t), gnss=None,
-                     truth=TruthState(t_s=t, T_map_base=T, v_map_m_s=np.zeros(3)))
+        return Frame(
+            index=k,
+            t_s=t,
+            scan=self.scan(t, distort),
+            images=(),
+            imu=self.imu(t - 1 / RATE_HZ, t),
+            gnss=None,
+            truth=TruthState(t_s=t, T_map_base=T, v_map_m_s=np.zeros(3)),
+        )
 
 
 def run(drive: SyntheticDrive, n: int, cfg: OdometryConfig, distort: bool = True):
@@ -247,7 +256,9 @@ def test_deskew_recovers_undistorted_scan(drive: SyntheticDrive) -> None:
     t0 = t - 1 / RATE_HZ
     T0 = drive.pose(t0)[0]
     v_base = (T0[:3, :3].T @ (drive.pose(t0 + 1e-4)[0][:3, 3] - T0[:3, 3])) / 1e-4
-    prop = ImuPropagation.integrate(t0, t, drive.imu(t0 - 0.01, t), np.eye(3), np.zeros(3), np.zeros(3), v_base)
+    prop = ImuPropagation.integrate(
+        t0, t, drive.imu(t0 - 0.01, t), np.eye(3), np.zeros(3), np.zeros(3), v_base
+    )
     desk = prop.deskew(p_base, scan.t_point_s)
     err_raw = np.linalg.norm(p_base - truth, axis=1)
     err_desk = np.linalg.norm(desk - truth, axis=1)
@@ -284,8 +295,15 @@ def test_kiss_mode_runs(drive: SyntheticDrive) -> None:
 
 
 def _bad(frame: Frame, **kw) -> Frame:
-    return Frame(index=frame.index, t_s=kw.pop("t_s", frame.t_s), scan=kw.pop("scan", frame.scan), images=(),
-                 imu=kw.pop("imu", frame.imu), gnss=None, truth=frame.truth)
+    return Frame(
+        index=frame.index,
+        t_s=kw.pop("t_s", frame.t_s),
+        scan=kw.pop("scan", frame.scan),
+        images=(),
+        imu=kw.pop("imu", frame.imu),
+        gnss=None,
+        truth=frame.truth,
+    )
 
 
 @pytest.mark.parametrize("mode", ["lio", "kiss"])
