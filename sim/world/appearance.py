@@ -27,66 +27,26 @@ from simimap.types import Modality
 
 log = logging.getLogger(__name__)
 
-# Albedo (sRGB) per LandCover, in enum order: TRAIL, GRASS, SHRUB, FOREST, BARE_SOIL, ROCK, WATER
+# fmt: off
+# Albedo (sRGB) per LandCover, in enum order: TRAIL, GRASS, SHRUB, FOREST (floor), BARE_SOIL, ROCK, WATER
 _RGB = {
-    Season.SUMMER: [
-        (160, 136, 102),
-        (92, 120, 56),
-        (68, 90, 44),
-        (74, 70, 46),
-        (148, 120, 86),
-        (132, 128, 120),
-        (46, 64, 68),
-    ],
-    Season.AUTUMN: [
-        (126, 100, 74),
-        (152, 136, 82),
-        (142, 86, 42),
-        (120, 80, 44),
-        (116, 92, 66),
-        (120, 116, 110),
-        (50, 60, 62),
-    ],
-    Season.WINTER: [
-        (214, 214, 216),
-        (234, 237, 242),
-        (222, 226, 230),
-        (206, 208, 210),
-        (232, 234, 238),
-        (150, 150, 152),
-        (168, 182, 192),
-    ],
+    Season.SUMMER: [(160, 136, 102), (92, 120, 56), (68, 90, 44), (74, 70, 46),
+                    (148, 120, 86), (132, 128, 120), (46, 64, 68)],
+    Season.AUTUMN: [(126, 100, 74), (152, 136, 82), (142, 86, 42), (112, 86, 58),
+                    (116, 92, 66), (120, 116, 110), (50, 60, 62)],
+    Season.WINTER: [(214, 214, 216), (234, 237, 242), (222, 226, 230), (206, 208, 210),
+                    (232, 234, 238), (150, 150, 152), (168, 182, 192)],
 }
-# Second colour each class drifts towards over metres-scale patches (dry grass, moss, wet soil...)
+# Second colour each class drifts towards over metre-scale patches (dry grass, moss, wet soil, litter in snow)
 _RGB_ALT = {
-    Season.SUMMER: [
-        (140, 116, 86),
-        (124, 132, 62),
-        (56, 76, 40),
-        (96, 84, 52),
-        (126, 100, 72),
-        (104, 102, 98),
-        (40, 56, 52),
-    ],
-    Season.AUTUMN: [
-        (104, 84, 64),
-        (120, 110, 60),
-        (110, 70, 36),
-        (150, 100, 48),
-        (96, 78, 58),
-        (100, 98, 94),
-        (44, 54, 56),
-    ],
-    Season.WINTER: [
-        (196, 194, 192),
-        (220, 224, 232),
-        (200, 204, 200),
-        (150, 140, 120),
-        (210, 212, 216),
-        (110, 108, 106),
-        (150, 166, 178),
-    ],
+    Season.SUMMER: [(140, 116, 86), (124, 132, 62), (56, 76, 40), (96, 84, 52),
+                    (126, 100, 72), (104, 102, 98), (40, 56, 52)],
+    Season.AUTUMN: [(104, 84, 64), (120, 110, 60), (110, 70, 36), (134, 98, 60),
+                    (96, 78, 58), (100, 98, 94), (44, 54, 56)],
+    Season.WINTER: [(196, 194, 192), (220, 224, 232), (200, 204, 200), (150, 140, 120),
+                    (210, 212, 216), (110, 108, 106), (150, 166, 178)],
 }
+# fmt: on
 _RUT_RGB = {Season.SUMMER: (122, 100, 74), Season.AUTUMN: (90, 70, 52), Season.WINTER: (132, 120, 104)}
 _STRIP_RGB = {Season.SUMMER: (112, 124, 64), Season.AUTUMN: (132, 118, 72), Season.WINTER: (226, 228, 232)}
 # Texture strength (multiplicative) per class: fine grain, metre-scale mottling

@@ -18,10 +18,10 @@ import cv2
 import numpy as np
 
 from sim.scenario import TimeOfDay
-from sim.world.appearance import _ground_rgb, ground_layers, object_colors
+from sim.world.appearance import _ground_rgb, ground_layers, is_conifer, object_colors
 from sim.world.generate import world_canvas
-from sim.world.model import World
-from sim.world.terrain import Fbm, noise_seed
+from sim.world.model import ObjectKind, World
+from sim.world.terrain import Fbm, _hash_unit, noise_seed
 from simimap.geo import GeoRaster, MapCanvas
 from simimap.types import Modality
 
@@ -31,6 +31,7 @@ SUN_AZIMUTH_DEG = 135.0  # clockwise from north: the sun in the south-east
 SUN_ELEVATION_DEG = 50.0
 SHADOW_STRENGTH = 0.45  # fraction of the light a crown shadow removes
 TILE_PX = 2048
+HILLSHADE_GAIN = 0.6  # tempers the terrain shading (orthophotos are captured with diffuse sky light too)
 
 
 def _sun_dir() -> np.ndarray:
@@ -67,7 +68,7 @@ def _hillshade(world: World, canvas: MapCanvas) -> np.ndarray:
         cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_REPLICATE,
     )
-    return np.clip(out, 0.3, 1.4)
+    return np.clip(1.0 + HILLSHADE_GAIN * (out - 1.0), 0.4, 1.3)
 
 
 def _objects_in(world: World, canvas: MapCanvas, pad_m: float) -> np.ndarray:
@@ -108,7 +109,7 @@ def render_orthophoto(world: World, canvas: MapCanvas) -> np.ndarray:
     rgb = _ground_rgb(cls, under, tf, tex, season)
     light = _hillshade(world, canvas)
     ob = world.objects
-    idx = _objects_in(world, canvas, 45.0)
+    idx = _objects_in(world, canvas, 26.0)  # a 20 m tree's shadow reaches 17 m (+ its crown)
     s = 16.0  # cv2 sub-pixel shift=4
     sun = _sun_dir()
     order = idx[np.argsort(ob.crown_center_height_m[idx] + ob.crown_half_height_m[idx])]
@@ -153,29 +154,64 @@ def render_orthophoto(world: World, canvas: MapCanvas) -> np.ndarray:
     rgb *= light[..., None]
     img = np.clip(_grade(rgb), 0, 255).astype(np.uint8)
     if len(order):
-        crown_rgb, _ = object_colors(world, season, TimeOfDay.DAY, Modality.RGB)
-        col = _grade(crown_rgb[order].astype(np.float32))
-        dark = np.clip(col * 0.72, 0, 255)
-        lit = np.clip(col * 1.15, 0, 255)
-        c = canvas.map_to_px(ob.xy_map_m[order])
-        r = ob.crown_radius_m[order] / canvas.m_per_px
-        sun_px = np.array([sun[0], -sun[1]])
-        p = np.rint(c * s).astype(np.int64)
-        q = np.rint((c + sun_px * 0.3 * r[:, None]) * s).astype(np.int64)
-        r_all = np.rint(r * s).astype(np.int64)
-        r_lit = np.rint(0.62 * r * s).astype(np.int64)
-        cover = np.zeros(canvas.shape, np.uint8)
-        for j in range(len(order)):
-            cv2.circle(img, (int(p[j, 0]), int(p[j, 1])), int(r_all[j]), dark[j].tolist(), -1, cv2.LINE_AA, 4)
-            cv2.circle(img, (int(q[j, 0]), int(q[j, 1])), int(r_lit[j]), lit[j].tolist(), -1, cv2.LINE_AA, 4)
-            cv2.circle(cover, (int(p[j, 0]), int(p[j, 1])), int(r_all[j]), 255, -1, cv2.LINE_8, 4)
-        on = np.flatnonzero(cover.ravel())
-        if len(on):
-            xs, ys = canvas.pixel_centers_map_m()
-            grain = Fbm(0.6, 2, noise_seed(world.scenario.seed, "crown-grain")).grid(xs, ys).ravel()[on]
-            flat = img.reshape(-1, 3)
-            flat[on] = np.clip(flat[on] * (1.0 + 0.3 * grain)[:, None], 0, 255).astype(np.uint8)
+        near = _objects_in(world, canvas, 5.0)  # crowns reach at most 4 m from the stem
+        _draw_crowns(world, canvas, img, order[np.isin(order, near)], season)
     return cv2.GaussianBlur(img, (0, 0), 0.7)
+
+
+LOBES = 4  # a deciduous crown seen from above: a clump of lobes, not a disc
+
+
+def _draw_crowns(world: World, canvas: MapCanvas, img: np.ndarray, order: np.ndarray, season) -> None:
+    """Draw crowns, bushes and rocks of `order` (lowest first) onto img (H,W,3) uint8 in place: each a dark
+    (self-shadowed) body with a lit part towards the sun; deciduous crowns as clumps of lobes; leaf grain."""
+    ob = world.objects
+    s = 16.0  # cv2 sub-pixel shift=4
+    crown_rgb, _ = object_colors(world, season, TimeOfDay.DAY, Modality.RGB)
+    col = _grade(crown_rgb[order].astype(np.float32))
+    dark = np.clip(col * 0.78, 0, 255)
+    lit = np.clip(col * 1.06, 0, 255)
+    c = canvas.map_to_px(ob.xy_map_m[order])
+    r = ob.crown_radius_m[order] / canvas.m_per_px
+    sun = _sun_dir()
+    sun_px = np.array([sun[0], -sun[1]])
+    lobed = (ob.kind[order] == ObjectKind.TREE) & ~is_conifer(world)[order]
+    xy = np.round(ob.xy_map_m[order] * 100.0).astype(np.int64)
+    phase = np.pi * (1.0 + _hash_unit(xy[:, 0], xy[:, 1], noise_seed(world.scenario.seed, "lobes")))
+    k = np.arange(LOBES)
+    ang = phase[:, None] + 2 * np.pi * k[None, :] / LOBES  # (n, LOBES)
+    lobe_c = c[:, None, :] + 0.42 * r[:, None, None] * np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+    cover = np.zeros(canvas.shape, np.uint8)
+
+    def disc(img_: np.ndarray, centre: np.ndarray, rad: float, colour, aa: bool = True) -> None:
+        cv2.circle(
+            img_,
+            (int(round(centre[0] * s)), int(round(centre[1] * s))),
+            int(round(rad * s)),
+            colour,
+            -1,
+            cv2.LINE_AA if aa else cv2.LINE_8,
+            4,
+        )
+
+    for j in range(len(order)):
+        d, li = dark[j].tolist(), lit[j].tolist()
+        if lobed[j]:
+            for m in range(LOBES):
+                disc(img, lobe_c[j, m], 0.62 * r[j], d)
+                disc(cover, lobe_c[j, m], 0.62 * r[j], 255, aa=False)
+            for m in range(LOBES):
+                disc(img, lobe_c[j, m] + sun_px * 0.22 * r[j], 0.4 * r[j], li)
+        else:
+            disc(img, c[j], r[j], d)
+            disc(cover, c[j], r[j], 255, aa=False)
+            disc(img, c[j] + sun_px * 0.25 * r[j], 0.68 * r[j], li)
+    on = np.flatnonzero(cover.ravel())
+    if len(on):
+        xs, ys = canvas.pixel_centers_map_m()
+        grain = Fbm(0.5, 2, noise_seed(world.scenario.seed, "crown-grain"), gain=0.6).grid(xs, ys).ravel()[on]
+        flat = img.reshape(-1, 3)
+        flat[on] = np.clip(flat[on] * (1.0 + 0.45 * grain)[:, None], 0, 255).astype(np.uint8)
 
 
 def satellite_canvas(world: World) -> MapCanvas:
@@ -218,7 +254,7 @@ def load_geotiff(world: World, path: Path) -> GeoRaster:
         from rasterio.windows import from_bounds
     except ImportError:
         raise ImportError(
-            "satellite.geotiff_path needs rasterio: pip install 'simimappose[geotiff]' (or pip install rasterio)"
+            "satellite.geotiff_path needs rasterio: pip install 'simimappose[geotiff]'"
         ) from None
     if not path.is_file():
         raise FileNotFoundError(f"satellite.geotiff_path: no such file {path}")
