@@ -16,8 +16,9 @@ Two evaluations of the same quantity:
 - `ncc_fast`: exact on a discretization. Poses are snapped to a yaw grid (`yaw_bin_deg`) and, per yaw, to a
   lattice of one BEV pixel along the vehicle's axes (`snap_poses`). All poses of one yaw bin are then integer
   pixel shifts of each other *in the rotated patch*, so the map is warped once per bin into a window that
-  holds every particle's patch, and each particle's sums are gathered from that window (numba, parallel over
-  particles). `ncc_reference(snap_poses(p)) == ncc_fast(p)` up to OpenCV's 1/32-pixel interpolation tables.
+  holds every particle's patch, and each particle's sums are taken over shifted views of that window (numba,
+  contiguous rows). `ncc_fast(p) == ncc_reference(snap_poses(p))` to about 1e-7 (float32 row sums; both
+  sample the map with the same OpenCV bilinear warp).
 - `ncc_dense`: the same sums for *every* lattice shift in a square window (FFT correlation via
   cv2.matchTemplate), for the coarse initialization scan.
 
@@ -194,43 +195,61 @@ def _lattice(p: np.ndarray, yaw_bin_deg: float, m: float) -> tuple[np.ndarray, n
     return k, np.stack([a, b], axis=1)
 
 
-@numba.njit(parallel=True, cache=True)
-def _gather_sums(win, rows, cols, g, dr, dc, num, ss):  # pragma: no cover - numba
-    """num[i] = sum_j g[j]·win[rows[j]+dr[i], cols[j]+dc[i]], ss[i] = sum_j win[...]^2 (over channels)."""
+# Serial on purpose: inside the pipeline the 2 cores are shared with odometry and the U-Net, and numba's
+# parallel barrier under oversubscription was measured 4x slower than one thread (123 ms vs 33 ms per frame).
+@numba.njit(fastmath=True, cache=True)
+def _shift_sums(win, gm, mk, dr, dc, nch, num, ss):  # pragma: no cover - numba
+    """For each shift i: num[i] = sum G·m·W_i, ss[i] = sum m·W_i^2, W_i = win[dr_i:dr_i+H, dc_i:dc_i+W].
+
+    win (Hw, Ww*C) float32 (channels interleaved along a row), gm = G·mask (H, W*C) float32, mk the mask
+    repeated per channel (H, W*C) float32. Rows accumulate in float32 (contiguous, vectorized), the total in
+    float64.
+    """
     n = dr.shape[0]
-    k = rows.shape[0]
-    nch = g.shape[1]
-    for i in numba.prange(n):
+    h, wc = gm.shape
+    for i in range(n):
         a = 0.0
         b = 0.0
-        for j in range(k):
-            r = rows[j] + dr[i]
-            c = cols[j] + dc[i]
-            for ch in range(nch):
-                s = np.float64(win[r, c, ch])
-                a += np.float64(g[j, ch]) * s
-                b += s * s
+        r0 = dr[i]
+        c0 = dc[i] * nch
+        for r in range(h):
+            row = win[r0 + r, c0 : c0 + wc]
+            g = gm[r]
+            m = mk[r]
+            ra = np.float32(0.0)
+            rb = np.float32(0.0)
+            for k in range(wc):
+                v = row[k]
+                ra += g[k] * v
+                rb += m[k] * v * v
+            a += ra
+            b += rb
         num[i] = a
         ss[i] = b
 
 
 @dataclass(frozen=True)
 class _Bev:
-    rows: np.ndarray  # (K,) int64 observed rows
-    cols: np.ndarray  # (K,) int64
-    g: np.ndarray  # (K,C) float32 values at observed pixels
-    gg: float  # sum of g^2
+    gm: np.ndarray  # (H, W*C) float32 G·mask, channels interleaved
+    mk: np.ndarray  # (H, W*C) float32 mask per channel
+    nch: int
+    gg: float  # sum of (G·mask)^2
+    any_observed: bool
     shape: tuple[int, int]
 
 
 def _prepare_bev(bev: np.ndarray, observed: np.ndarray) -> _Bev:
-    rows, cols = np.nonzero(observed)
-    g = _as_hwc(bev)[rows, cols]
+    g = _as_hwc(bev)
+    h, w, c = g.shape
+    m = observed.astype(np.float32)
+    gm = (g * m[..., None]).reshape(h, w * c)
+    mk = np.repeat(m[..., None], c, axis=2).reshape(h, w * c)
     return _Bev(
-        rows.astype(np.int64),
-        cols.astype(np.int64),
-        np.ascontiguousarray(g),
-        float(np.sum(g.astype(np.float64) ** 2)),
+        np.ascontiguousarray(gm),
+        np.ascontiguousarray(mk),
+        c,
+        float(np.sum(gm.astype(np.float64) ** 2)),
+        bool(observed.any()),
         observed.shape,
     )
 
@@ -263,7 +282,7 @@ def ncc_fast(
     bev_m_per_px: float,
     yaw_bin_deg: float = 0.2,
 ) -> np.ndarray:
-    """Eq. 3 at `snap_poses(poses)`: one map warp per yaw bin, per-particle sums gathered in parallel.
+    """Eq. 3 at `snap_poses(poses)`: one map warp per yaw bin, per-particle sums over shifted views.
 
     Same arguments and result as `ncc_reference` (evaluated at the snapped poses). Cost: one warp of about
     (H + spread) x (W + spread) pixels per occupied yaw bin plus K·C multiply-adds per pose (K observed
@@ -278,7 +297,7 @@ def _ncc_fast_prepared(
     raster: GeoRaster, pb: _Bev, p: np.ndarray, m: float, yaw_bin_deg: float
 ) -> np.ndarray:
     out = np.zeros(len(p))
-    if len(pb.rows) == 0:
+    if not pb.any_observed:
         return out
     k, ab = _lattice(p, yaw_bin_deg, m)
     for kb in np.unique(k):
@@ -286,8 +305,9 @@ def _ncc_fast_prepared(
         win, dr, dc = _bin_window(raster, int(kb), ab[sel], yaw_bin_deg, m, pb.shape)
         num = np.empty(len(sel))
         ss = np.empty(len(sel))
-        _gather_sums(win, pb.rows, pb.cols, pb.g, dr, dc, num, ss)
-        out[sel] = _ncc_from_sums(num, pb.gg, ss)
+        hw, ww, c = win.shape
+        _shift_sums(win.reshape(hw, ww * c), pb.gm, pb.mk, dr, dc, pb.nch, num, ss)
+        out[sel] = _ncc_from_sums(num, pb.gg, np.maximum(ss, 0.0))
     return out
 
 

@@ -48,6 +48,9 @@ class PathMatchingConfig(Config):
     min_gain: float = Field(0.02, ge=0.0)  # relative overlap increase needed to apply a correction
     gain: float = Field(1.0, gt=0.0, le=1.0)  # fraction of the found correction applied
     tie_tolerance: float = Field(0.003, ge=0.0)  # shifts scoring within this fraction of the best are ties
+    max_std_m: float = Field(
+        1.0, gt=0.0
+    )  # estimates with a larger 1-sigma position spread restart the window
 
 
 @dataclass(frozen=True)
@@ -209,6 +212,9 @@ def align_trajectory(
     if on_edge and not degenerate:
         log.debug("path matching: peak on the search window's edge, no correction")
         return identity
+    if len(rotations) > 1 and abs(th) >= rotations[-1] - 1e-12:
+        log.debug("path matching: best rotation on the search range's edge, no correction")
+        return identity
     if score < base_score * (1.0 + cfg.min_gain):
         return identity
     return PathCorrection(float(th) * cfg.gain, center, t * cfg.gain, base_score, score, degenerate)
@@ -231,8 +237,16 @@ class PathMatcher:
         self._t_last = -np.inf
         self.corrections: list[PathCorrection] = []
 
-    def update(self, t_s: float, pose: Pose2) -> PathCorrection | None:
-        """Record the estimate; every interval_s return a non-identity correction (or None)."""
+    def update(self, t_s: float, pose: Pose2, trusted: bool = True) -> PathCorrection | None:
+        """Record the estimate; every interval_s return a non-identity correction (or None).
+
+        `trusted=False` (e.g. a filter that has not converged) discards the history: a window that still holds
+        the initial, metres-off estimates would be bent, not moved, onto the route.
+        """
+        if not trusted:
+            self._t.clear()
+            self._xy.clear()
+            return None
         self._t.append(float(t_s))
         self._xy.append(np.array([pose.x_m, pose.y_m]))
         if self._t_last == -np.inf:

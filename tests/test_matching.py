@@ -64,8 +64,8 @@ def test_ncc_is_eq3_on_the_observed_pixels(sim_map):
     junk = np.where(obs, bev, 50.0).astype(np.float32)
     assert ncc_reference(sim_map, junk, obs, pose, M)[0] == pytest.approx(expect, rel=1e-9)
     assert ncc_fast(sim_map, junk, obs, snap_poses(pose, 0.2, M), M)[0] == pytest.approx(
-        ncc_reference(sim_map, bev, obs, snap_poses(pose, 0.2, M), M)[0], rel=1e-9
-    )
+        ncc_reference(sim_map, bev, obs, snap_poses(pose, 0.2, M), M)[0], rel=1e-6
+    )  # float32 row sums
 
 
 def test_ncc_recovers_known_shift_and_rotation(sim_map):

@@ -20,6 +20,7 @@ from simimap.methods import (
     make_method,
 )
 from simimap.metrics import localization_metrics
+from simimap.path_matching import PathMatchingConfig
 from simimap.types import (
     BevImage,
     Frame,
@@ -207,3 +208,24 @@ def test_map_prior_similarity_is_used(drive):
     f, o, b, _ = seq[0]
     method.step(f, o, b)
     assert not method.pf.last_informative  # a blank map gives NCC 0 everywhere: no update
+
+
+def test_init_from_gnss_when_available(drive):
+    """With init_from_gnss, the first fix replaces a bad prior (the paper's initialization with GNSS)."""
+    from simimap.types import GnssFix
+
+    prior, start, seq = drive
+    f, o, b, p = seq[0]
+    lon, lat = prior.satellite.geo.map_to_lonlat(np.array([[p.x_m, p.y_m]]))[0]
+    fix = GnssFix(f.t_s, float(lat), float(lon), 0.0, p.yaw_rad, 0.02)
+    f = NoTruthFrame(
+        f.index, f.t_s, None, (), ImuSamples.empty(), fix, TruthState(f.t_s, np.eye(4), np.zeros(3))
+    )
+    cfg = MethodConfig(init_from_gnss=True, path_matching=PathMatchingConfig(enabled=False))
+    method = OdometryOnly(prior)  # ignores GNSS by design: it is the dead-reckoning baseline
+    method.reset(Pose2(p.x_m + 20, p.y_m, p.yaw_rad), 0.0)
+    assert method.step(f, o, b).pose.x_m > p.x_m + 10
+    method = SimiMapPose(prior, cfg, bev_similarity=ColourSimilarity())
+    method.reset(Pose2(p.x_m + 20, p.y_m, p.yaw_rad), 0.0)
+    est = method.step(f, o, b)
+    assert np.hypot(est.pose.x_m - p.x_m, est.pose.y_m - p.y_m) < 3.0
