@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import resource
 import subprocess
@@ -41,7 +42,30 @@ def _one(scene: str, export: bool) -> dict:
             export_world(world, d)
         export_s = time.perf_counter() - t1
     sat = satellite_canvas(world)
+    # on-demand rendering speed: one 1000 x 1000 px canvas at 0.2 m/px on the route (median of 3)
+    from sim.scenario import Season, TimeOfDay
+    from sim.world.appearance import render_ground
+    from sim.world.orthophoto import render_orthophoto
+    from simimap.geo import MapCanvas
+    from simimap.types import Modality
+
+    canvas = MapCanvas.around(world.route_xy_map_m[len(world.route_xy_map_m) // 2], 1000, 0.2)
+
+    def ms(fn) -> float:
+        times = []
+        for _ in range(3):
+            t = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t)
+        return 1000.0 * sorted(times)[1]
+
+    ground_ms = ms(lambda: render_ground(world, canvas, Season.WINTER, TimeOfDay.DAY, Modality.RGB))
+    ir_ms = ms(lambda: render_ground(world, canvas, Season.SUMMER, TimeOfDay.NIGHT, Modality.IR))
+    ortho_ms = ms(lambda: render_orthophoto(world, canvas))
     return {
+        "ground_ms": ground_ms,
+        "ir_ms": ir_ms,
+        "ortho_ms": ortho_ms,
         "scene": scene,
         "route_km": sc.trails.route_length_m / 1000.0,
         "generate_s": t1 - t0,
@@ -91,13 +115,22 @@ def main() -> None:
     print("| " + " | ".join(head) + " |")
     print("|" + "|".join("---" for _ in head) + "|")
     for r in rows:
-        total = r["generate_s"] + (0.0 if r["export_s"] != r["export_s"] else r["export_s"])
+        total = r["generate_s"] + (0.0 if math.isnan(r["export_s"]) else r["export_s"])
         print(
             f"| {r['scene']} | {r['route_km']:.2f} | {r['generate_s']:.1f} | {r['export_s']:.1f} "
             f"| {total:.1f} "
             f"| {total / r['route_km']:.1f} | {r['peak_mb']:.0f} | {r['peak_mb'] / r['route_km']:.0f} "
             f"| {r['bbox_km']} | {r['height_px']} | {r['sat_px']} | {r['objects']} |"
         )
+    _print_render(rows)
+
+
+def _print_render(rows: list[dict]) -> None:
+    print("\non-demand rendering, one 1000x1000 px canvas at 0.2 m/px (median of 3, ms)")
+    print("| scene | render_ground RGB winter | render_ground IR night | render_orthophoto |")
+    print("|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['scene']} | {r['ground_ms']:.0f} | {r['ir_ms']:.0f} | {r['ortho_ms']:.0f} |")
 
 
 if __name__ == "__main__":
