@@ -86,11 +86,45 @@ def test_culling_limits_drawn_geoms(world, scene):
     vis = scene.model.geom_group == C.GROUP_VISIBLE
     assert n_fwd == vis.sum() > 0
     assert vis.sum() < len(scene.tile_geom_ids) + len(scene.obj_geom_ids)
-    xy = scene.tile_xy_map_m[np.isin(scene.tile_geom_ids, np.flatnonzero(vis))]
+    shown = np.isin(scene.tile_geom_ids, np.flatnonzero(vis)) | np.isin(scene.tile_far_geom_ids, np.flatnonzero(vis))
+    xy = scene.tile_xy_map_m[shown]
+    # near tiles use the fine mesh, far ones the coarse one, never both
+    both = np.isin(scene.tile_geom_ids, np.flatnonzero(vis)) & np.isin(scene.tile_far_geom_ids, np.flatnonzero(vis))
+    assert not both.any()
+    d_fine = np.hypot(*(scene.tile_xy_map_m[np.isin(scene.tile_geom_ids, np.flatnonzero(vis))] - p[:2]).T)
+    assert np.all(d_fine <= scene.cfg.lod_distance_m)
     assert np.all(np.hypot(*(xy - p[:2]).T) < scene.cfg.render_radius_m + scene.tile_radius_m)
     assert np.all(xy[:, 0] - p[0] > -(scene.tile_radius_m + 3.0))  # nothing behind a camera looking east
     scene.prepare_render(p, np.array([0.0, 0.0, -1.0]), np.deg2rad(100), Modality.IR)
-    assert np.all(scene.model.geom_matid[scene.tile_geom_ids] == scene.tile_mat_ir)
+    shown = np.flatnonzero((scene.model.geom_group[scene.tile_geom_ids] == C.GROUP_VISIBLE)
+                           | (scene.model.geom_group[scene.tile_far_geom_ids] == C.GROUP_VISIBLE))
+    assert len(shown) and np.all(scene.tile_slot[shown] >= 0)
+    np.testing.assert_array_equal(scene.model.geom_matid[scene.tile_geom_ids[shown]],
+                                  scene.slot_mat_ir[scene.tile_slot[shown]])
+    np.testing.assert_array_equal(scene.model.geom_matid[scene.tile_far_geom_ids[shown]],
+                                  scene.slot_mat_ir[scene.tile_slot[shown]])
+
+
+def test_texture_streaming_follows_the_vehicle(world):
+    """Slots hold exactly the textures of the tiles near the last streaming point; far tiles get evicted."""
+    scene = build_scene(world, Season.SUMMER, TimeOfDay.DAY, SceneConfig(texture_slots=90, render_radius_m=40))
+    m = scene.model
+    for xy in (world.route_xy_map_m[0], world.route_xy_map_m[-1], world.route_xy_map_m[50]):
+        before = scene.slot_version.copy()
+        scene.stream_textures(xy)
+        d = np.hypot(*(scene.tile_xy_map_m - xy).T)
+        near = np.flatnonzero(d <= scene.stream_radius_m)
+        assert np.all(scene.tile_slot[near] >= 0)
+        loaded = np.flatnonzero(scene.tile_slot >= 0)
+        np.testing.assert_array_equal(scene.slot_tile[scene.tile_slot[loaded]], loaded)
+        assert np.any(scene.slot_version != before)
+        for t in near[:5]:
+            k = scene.tile_slot[t]
+            adr, n = m.tex_adr[scene.slot_tex_rgb[k]], scene.tile_tex_rgb[t].size
+            np.testing.assert_array_equal(m.tex_data[adr : adr + n], scene.tile_tex_rgb[t].ravel())
+    with pytest.raises(ValueError, match="texture slots"):
+        small = build_scene(world, Season.SUMMER, TimeOfDay.DAY, SceneConfig(texture_slots=4))
+        small.stream_textures(world.route_xy_map_m[0])
 
 
 def test_top_down_texture_orientation(world):

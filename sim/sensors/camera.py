@@ -56,6 +56,7 @@ class CameraRig:
                 raise ValueError(f"the scene has no camera {cm.name!r}; known: {C.CAMERAS}")
             self._cam_ids[cm.name] = i
         self._hfov = np.deg2rad(cfg.hfov_deg)
+        self._rad_per_px = float(self._hfov / cfg.width_px)
         self._local = threading.local()
         self.option = mujoco.MjvOption()
         self.option.geomgroup[:] = 0
@@ -64,12 +65,12 @@ class CameraRig:
         self.option.sitegroup[:] = 0
         self.option.flags[mujoco.mjtVisFlag.mjVIS_LIGHT] = 0
 
-    def _renderer(self, modality: Modality) -> mujoco.Renderer:
-        rs = getattr(self._local, "renderers", None)
-        if rs is None:
-            rs = self._local.renderers = {}
-        r = rs.get(modality)
-        if r is None:
+    def _view(self, modality: Modality) -> _GlView:
+        views = getattr(self._local, "views", None)
+        if views is None:
+            views = self._local.views = {}
+        v = views.get(modality)
+        if v is None:
             m = self.scene.model
             fog = m.vis.rgba.fog.copy()
             if modality is Modality.IR:
@@ -77,17 +78,17 @@ class CameraRig:
                 # into a cold (dark) haze, as the sky is cold in thermal IR; RGB fades into the sky's horizon.
                 m.vis.rgba.fog[:3] = IR_FOG_GREY
             try:
-                r = mujoco.Renderer(m, self.cfg.height_px, self.cfg.width_px, max_geom=20000)
+                v = _GlView(m, self.cfg.width_px, self.cfg.height_px, self.scene.slot_version)
             finally:
                 m.vis.rgba.fog[:] = fog
-            rs[modality] = r
-        return r
+            views[modality] = v
+        return v
 
     def close(self) -> None:
-        """Free this thread's renderers (GL contexts)."""
-        for r in (getattr(self._local, "renderers", None) or {}).values():
-            r.close()
-        self._local.renderers = {}
+        """Free this thread's GL contexts."""
+        for v in (getattr(self._local, "views", None) or {}).values():
+            v.close()
+        self._local.views = {}
 
     def render_one(self, data: mujoco.MjData, name: str) -> np.ndarray:
         """(H,W,3) uint8 image of one camera at the state in `data` (kinematics must be current)."""
@@ -95,10 +96,12 @@ class CameraRig:
         cid = self._cam_ids[name]
         pos = data.cam_xpos[cid]
         fwd = -data.cam_xmat[cid].reshape(3, 3)[:, 2]  # MuJoCo cameras look along -z
-        self.scene.prepare_render(pos, fwd, self._hfov, cm.modality)
-        r = self._renderer(cm.modality)
-        r.update_scene(data, camera=cid, scene_option=self.option)
-        scn = r.scene
+        scene = self.scene
+        scene.prepare_render(pos, fwd, self._hfov, cm.modality, self._rad_per_px)
+        v = self._view(cm.modality)
+        slot_tex = scene.slot_tex_ir if cm.modality is Modality.IR else scene.slot_tex_rgb
+        v.upload_changed(slot_tex, scene.slot_version)
+        scn = v.update(data, cid, self.option)
         scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
         scn.flags[mujoco.mjtRndFlag.mjRND_FOG] = 1
         scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
@@ -107,7 +110,7 @@ class CameraRig:
             scn.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0  # the sky is cold: black background
         else:
             scn.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 1
-        px = r.render()
+        px = v.render()
         if cm.modality is Modality.IR:
             grey = px.mean(axis=2).astype(np.uint8)
             px = np.repeat(grey[..., None], 3, axis=2)
@@ -117,3 +120,47 @@ class CameraRig:
         """Images of the named cameras (all by default), stamped t_s."""
         names = names or tuple(c.name for c in self.models)
         return tuple(CameraImage(t_s=float(t_s), camera=n, pixels=self.render_one(data, n)) for n in names)
+
+
+class _GlView:
+    """One offscreen GL context (EGL), its MjrContext and MjvScene, for one image size. Thread-bound."""
+
+    def __init__(self, model: mujoco.MjModel, width: int, height: int, slot_version: np.ndarray) -> None:
+        self.model = model
+        self.gl = mujoco.GLContext(width, height)
+        self.gl.make_current()
+        self.con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_50)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self.con)
+        self.scn = mujoco.MjvScene(model, maxgeom=20000)
+        self.cam = mujoco.MjvCamera()
+        self.cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self.rect = mujoco.MjrRect(0, 0, width, height)
+        self.rgb = np.zeros((height, width, 3), np.uint8)
+        self.uploaded = slot_version.copy()  # the context uploaded every texture as it is now
+
+    def upload_changed(self, slot_tex: np.ndarray, slot_version: np.ndarray) -> int:
+        """Re-upload the slot textures whose data changed since this context last uploaded them."""
+        changed = np.flatnonzero(slot_version != self.uploaded)
+        if len(changed):
+            self.gl.make_current()
+            for k in changed:
+                mujoco.mjr_uploadTexture(self.model, self.con, int(slot_tex[k]))
+            self.uploaded[changed] = slot_version[changed]
+        return len(changed)
+
+    def update(self, data: mujoco.MjData, camera_id: int, option: mujoco.MjvOption) -> mujoco.MjvScene:
+        self.cam.fixedcamid = camera_id
+        mujoco.mjv_updateScene(self.model, data, option, None, self.cam, mujoco.mjtCatBit.mjCAT_ALL, self.scn)
+        return self.scn
+
+    def render(self) -> np.ndarray:
+        """(H,W,3) uint8, row 0 at the top."""
+        self.gl.make_current()
+        mujoco.mjr_render(self.rect, self.scn, self.con)
+        mujoco.mjr_readPixels(self.rgb, None, self.rect, self.con)
+        return np.flipud(self.rgb).copy()
+
+    def close(self) -> None:
+        self.gl.make_current()
+        self.con.free()
+        self.gl.free()

@@ -10,10 +10,14 @@ What the model holds, and why:
   grid is flipped); elevation is normalized to [0, 1] x size[2] above the geom's z. The height field is in geom
   group `GROUP_PHYSICS_ONLY` and never drawn (the tiles below are drawn instead).
 - **Render terrain**: square mesh tiles (`tile_size_m`, vertices every `tile_vertex_m`, heights from
-  `World.height_at`) over a corridor around the route, each with its own RGB material (texture from
-  `sim.world.appearance.render_ground` at the drive season and time of day) and IR material (thermal texture,
-  emissive, so it is independent of lighting). contype = conaffinity = 0. Outside the corridor nothing is drawn;
-  fog hides the edge of the drawn disc.
+  `World.height_at`) over a corridor around the route; contype = conaffinity = 0. Their ground textures
+  (`sim.world.appearance.render_ground` at the drive season and time of day, RGB and thermal IR) are rendered
+  once at build time into a CPU-side cache, and *streamed*: MuJoCo's GL context holds at most 1000 textures and
+  materials, so the model has a fixed pool of `texture_slots` slot textures/materials per modality, and
+  `Scene.stream_textures` copies the textures of the tiles near the vehicle into free slots
+  (`model.tex_data`), bumping `slot_version` so that each renderer re-uploads the changed slots
+  (sim.sensors.camera). IR slot materials are emissive, so the IR image is independent of lighting.
+  Outside the corridor nothing is drawn; fog hides the edge of the drawn disc.
 - **Objects**: trees (trunk cylinder + crown ellipsoid), bushes and rocks (ellipsoids) within the corridor,
   coloured by `sim.world.appearance.object_colors`. Trunks, bushes and rocks collide with the vehicle; crowns
   (foliage overhead) do not.
@@ -54,7 +58,9 @@ class SceneConfig(Config):
     """How the MuJoCo scene is built from a World (render/physics trade-offs, not part of the scenario)."""
 
     tile_size_m: float = 20.0  # side of one render tile
-    tile_vertex_m: float = 1.0  # mesh vertex spacing of the render tiles (render cost ~ vertices drawn)
+    tile_vertex_m: float = 1.0  # mesh vertex spacing of the near render tiles (render cost ~ vertices drawn)
+    tile_far_vertex_m: float = 2.0  # vertex spacing of the far level of detail (a multiple of tile_vertex_m)
+    lod_distance_m: float = 30.0  # tiles whose centre is farther from the camera use the far level of detail
     texture_m_per_px: float = 0.2  # ground texture resolution of the tiles
     corridor_m: float = 95.0  # tiles and objects are built within this distance of the route
     render_radius_m: float = 80.0  # tiles and objects farther from a camera are not drawn
@@ -65,6 +71,7 @@ class SceneConfig(Config):
     sun_elevation_deg: float = 50.0
     sun_azimuth_deg: float = 135.0  # counter-clockwise from east (135 = from the north-west)
     texture_block_m: float = 200.0  # render_ground is called on blocks of this size (then cut into tiles)
+    texture_slots: int = 200  # streamed tile textures per modality (GL contexts hold at most 1000 textures)
 
 
 @dataclass
@@ -81,11 +88,19 @@ class Scene:
     season: Season
     time_of_day: TimeOfDay
     cfg: SceneConfig
-    tile_geom_ids: np.ndarray  # (T,) int
+    tile_geom_ids: np.ndarray  # (T,) int, near level of detail
+    tile_far_geom_ids: np.ndarray  # (T,) int, far level of detail (same texture)
     tile_xy_map_m: np.ndarray  # (T,2) tile centres
     tile_radius_m: float
-    tile_mat_rgb: np.ndarray  # (T,) material ids
-    tile_mat_ir: np.ndarray  # (T,)
+    tile_tex_rgb: np.ndarray  # (T,P,P,3) uint8 ground texture of each tile (row 0 = north), CPU cache
+    tile_tex_ir: np.ndarray  # (T,P,P) uint8 thermal grey
+    slot_tex_rgb: np.ndarray  # (K,) texture ids of the RGB slots
+    slot_tex_ir: np.ndarray  # (K,)
+    slot_mat_rgb: np.ndarray  # (K,) material ids of the slots
+    slot_mat_ir: np.ndarray  # (K,)
+    tile_slot: np.ndarray  # (T,) slot holding each tile's texture, -1 = not loaded
+    slot_tile: np.ndarray  # (K,) tile in each slot, -1 = free
+    slot_version: np.ndarray  # (K,) int64, bumped whenever a slot's texture data change
     obj_geom_ids: np.ndarray  # (G,)
     obj_xy_map_m: np.ndarray  # (G,2)
     obj_radius_m: np.ndarray  # (G,) horizontal bounding radius
@@ -102,6 +117,47 @@ class Scene:
     _tile_tree: cKDTree | None = None
     _obj_tree: cKDTree | None = None
     _visible: np.ndarray | None = None  # geom ids now in GROUP_VISIBLE
+    _stream_xy: np.ndarray | None = None  # where the textures were last streamed for
+
+    # --- texture streaming ---------------------------------------------------------------------------------
+    @property
+    def stream_radius_m(self) -> float:
+        return self.cfg.render_radius_m + self.tile_radius_m + 10.0
+
+    def stream_textures(self, xy_map_m: np.ndarray, force: bool = False) -> int:
+        """Load the textures of every tile within `stream_radius_m` of xy (2,) into slots; returns how many
+        slots were (re)written. Does nothing while xy is within 4 m of the last call's point, unless `force`."""
+        xy = np.asarray(xy_map_m, dtype=np.float64)[:2]
+        if self._tile_tree is None:
+            return 0
+        if not force and self._stream_xy is not None and np.hypot(*(xy - self._stream_xy)) < 4.0:
+            return 0
+        self._stream_xy = xy.copy()
+        need = np.asarray(self._tile_tree.query_ball_point(xy, self.stream_radius_m + 4.0), dtype=np.intp)
+        K = len(self.slot_tile)
+        if len(need) > K:
+            raise ValueError(
+                f"{len(need)} terrain tiles lie within {self.stream_radius_m:.0f} m but the scene has only {K} "
+                f"texture slots: raise SceneConfig.texture_slots or lower render_radius_m")
+        needed = np.zeros(len(self.tile_slot), bool)
+        needed[need] = True
+        new = need[self.tile_slot[need] < 0]
+        if len(new) == 0:
+            return 0
+        free = np.flatnonzero((self.slot_tile < 0) | ~needed[np.maximum(self.slot_tile, 0)])
+        m = self.model
+        for tile, slot in zip(new, free[: len(new)], strict=True):
+            old = self.slot_tile[slot]
+            if old >= 0:
+                self.tile_slot[old] = -1
+            self.slot_tile[slot] = tile
+            self.tile_slot[tile] = slot
+            for tex_id, pixels in ((self.slot_tex_rgb[slot], self.tile_tex_rgb[tile]),
+                                   (self.slot_tex_ir[slot], np.repeat(self.tile_tex_ir[tile][..., None], 3, 2))):
+                adr = m.tex_adr[tex_id]
+                m.tex_data[adr : adr + pixels.size] = pixels.ravel()
+            self.slot_version[slot] += 1
+        return len(new)
 
     # --- physics terrain -----------------------------------------------------------------------------------
     def recenter_terrain(self, data: mujoco.MjData, xy_map_m: np.ndarray, force: bool = False) -> bool:
@@ -130,17 +186,20 @@ class Scene:
 
     # --- rendering -----------------------------------------------------------------------------------------
     def prepare_render(self, cam_pos_map_m: np.ndarray, cam_forward_map: np.ndarray, hfov_rad: float,
-                       modality: Modality) -> int:
+                       modality: Modality, rad_per_px: float = 0.0) -> int:
         """Show only the tiles/objects in one camera's view and swap in the modality's materials.
 
         cam_pos_map_m (3,), cam_forward_map (3,) unit optical axis in the map frame. A geom is shown when it is
         within `render_radius_m` of the camera and its bounding circle overlaps the horizontal view cone (plus
-        a margin for the vertical field of view). Returns the number of geoms shown.
+        a margin for the vertical field of view); tiles farther than `lod_distance_m` use their coarse mesh;
+        objects smaller than one pixel (`rad_per_px`: the camera's angle per pixel) are skipped.
+        Returns the number of geoms shown.
         """
         m = self.model
         if self._visible is not None and len(self._visible):
             m.geom_group[self._visible] = C.GROUP_HIDDEN
         p = np.asarray(cam_pos_map_m, dtype=np.float64)[:2]
+        self.stream_textures(p)
         f = np.asarray(cam_forward_map, dtype=np.float64)[:2]
         fn = np.linalg.norm(f)
         # a camera looking (nearly) straight down sees all around: no yaw culling
@@ -148,6 +207,7 @@ class Scene:
         half = 0.5 * hfov_rad + np.deg2rad(8.0)
         radius = self.cfg.render_radius_m
         shown = []
+        tiles_shown = np.zeros(0, np.intp)
         for tree, ids, xy, rad in (
             (self._tile_tree, self.tile_geom_ids, self.tile_xy_map_m, None),
             (self._obj_tree, self.obj_geom_ids, self.obj_xy_map_m, self.obj_radius_m),
@@ -167,16 +227,25 @@ class Scene:
                 ang = np.abs(np.angle((d[:, 0] + 1j * d[:, 1]) * np.conj(f[0] + 1j * f[1])))
                 slack = np.arcsin(np.clip(rr / np.maximum(dist, 1e-6), 0.0, 1.0))
                 keep &= (ang <= half + slack) | (dist <= rr + 3.0)
-            shown.append(ids[idx[keep]])
+            if rad is None:
+                keep &= self.tile_slot[idx] >= 0
+                tiles_shown = idx[keep]
+                far = dist[keep] > self.cfg.lod_distance_m
+                shown.append(np.where(far, self.tile_far_geom_ids[tiles_shown], ids[tiles_shown]))
+            else:
+                keep &= rr >= rad_per_px * np.maximum(dist, 1e-6)
+                shown.append(ids[idx[keep]])
         vis = np.concatenate(shown) if shown else np.zeros(0, np.intp)
         m.geom_group[vis] = C.GROUP_VISIBLE
         self._visible = vis
+        slots = self.tile_slot[tiles_shown]
+        tile_geoms = np.concatenate([self.tile_geom_ids[tiles_shown], self.tile_far_geom_ids[tiles_shown]])
         if modality is Modality.IR:
-            m.geom_matid[self.tile_geom_ids] = self.tile_mat_ir
+            m.geom_matid[tile_geoms] = np.tile(self.slot_mat_ir[slots], 2)
             m.geom_matid[self.obj_geom_ids] = self.obj_mat_ir
             m.geom_rgba[self.obj_geom_ids] = self.obj_rgba_ir
         else:
-            m.geom_matid[self.tile_geom_ids] = self.tile_mat_rgb
+            m.geom_matid[tile_geoms] = np.tile(self.slot_mat_rgb[slots], 2)
             m.geom_matid[self.obj_geom_ids] = self.obj_mat_rgb
             m.geom_rgba[self.obj_geom_ids] = self.obj_rgba_rgb
         return len(vis)
@@ -294,6 +363,9 @@ def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: Scene
     vis.headlight.diffuse = [0.0, 0.0, 0.0]
     vis.headlight.specular = [0.0, 0.0, 0.0]
     vis.quality.shadowsize = 0
+    cam_cfg = sensors.camera
+    vis.global_.offwidth = max(640, cam_cfg.width_px)
+    vis.global_.offheight = max(480, cam_cfg.height_px)
     vis.quality.numslices = 16  # ellipsoids/cylinders: fewer vertices per object (render cost ~ vertices)
     vis.quality.numstacks = 8
     vis.quality.numquads = 1
@@ -367,38 +439,44 @@ def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: Scene
     for i, corner in enumerate(sw):
         key = (int(np.floor(corner[0] / S / blk_tiles)), int(np.floor(corner[1] / S / blk_tiles)))
         blocks.setdefault(key, []).append(i)
-    tile_mat_rgb = np.zeros(len(sw), np.intp)
-    tile_mat_ir = np.zeros(len(sw), np.intp)
-    mat_names: list[tuple[str, str]] = [("", "")] * len(sw)
+    tile_tex_rgb = np.zeros((len(sw), tpx, tpx, 3), np.uint8)
+    tile_tex_ir = np.zeros((len(sw), tpx, tpx), np.uint8)
     for (bx, by), members in blocks.items():
         bw = blk_tiles * S
         bcanvas = MapCanvas(bx * bw, (by + 1) * bw, cfg.texture_m_per_px, blk_tiles * tpx, blk_tiles * tpx)
-        tex = {mod: render_ground(world, bcanvas, season, time_of_day, mod) for mod in (Modality.RGB, Modality.IR)}
+        rgb = render_ground(world, bcanvas, season, time_of_day, Modality.RGB)
+        ir = render_ground(world, bcanvas, season, time_of_day, Modality.IR).mean(axis=2)
         for i in members:
             col0 = int(round((sw[i, 0] - bcanvas.x_min_m) / cfg.texture_m_per_px))
             row0 = int(round((bcanvas.y_max_m - (sw[i, 1] + S)) / cfg.texture_m_per_px))
-            names = []
-            for mod in (Modality.RGB, Modality.IR):
-                tname = f"{C.TILE_PREFIX}{i}_{mod.value}"
-                _add_texture(spec, tname, tex[mod][row0 : row0 + tpx, col0 : col0 + tpx])
-                mat = spec.add_material(name=tname, specular=0.0, shininess=0.0, reflectance=0.0,
-                                        emission=1.0 if mod is Modality.IR else 0.0)
-                mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = tname
-                names.append(tname)
-            mat_names[i] = (names[0], names[1])
+            tile_tex_rgb[i] = rgb[row0 : row0 + tpx, col0 : col0 + tpx]
+            tile_tex_ir[i] = np.rint(ir[row0 : row0 + tpx, col0 : col0 + tpx])
+    K = int(cfg.texture_slots)
+    blank = np.full((tpx, tpx, 3), 128, np.uint8)
+    for k in range(K):
+        for mod in (Modality.RGB, Modality.IR):
+            name = f"slot_{k}_{mod.value}"
+            _add_texture(spec, name, blank)
+            mat = spec.add_material(name=name, specular=0.0, shininess=0.0, reflectance=0.0,
+                                    emission=1.0 if mod is Modality.IR else 0.0)
+            mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = name
     for i, corner in enumerate(sw):
-        verts, faces, uv = _tile_mesh(float(corner[0]), float(corner[1]), S, cfg.tile_vertex_m, world)
-        mesh = spec.add_mesh(name=f"{C.TILE_PREFIX}{i}")
-        # vertices relative to the tile centre (float32 precision), the geom carries the offset
-        c3 = np.array([centers[i, 0], centers[i, 1], float(verts[:, 2].mean())])
-        mesh.uservert = (verts - c3).ravel().astype(np.float32)
-        mesh.userface = faces.ravel().astype(np.int32)
-        mesh.usertexcoord = uv.ravel().astype(np.float32)
-        mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
-        spec.worldbody.add_geom(
-            name=f"{C.TILE_PREFIX}{i}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{C.TILE_PREFIX}{i}",
-            material=mat_names[i][0], pos=c3, contype=0, conaffinity=0, group=C.GROUP_HIDDEN, mass=0.0,
-        )
+        c3 = None
+        for suffix, step in (("", cfg.tile_vertex_m), ("_far", cfg.tile_far_vertex_m)):
+            verts, faces, uv = _tile_mesh(float(corner[0]), float(corner[1]), S, step, world)
+            name = f"{C.TILE_PREFIX}{i}{suffix}"
+            mesh = spec.add_mesh(name=name)
+            # vertices relative to the tile centre (float32 precision), the geom carries the offset
+            if c3 is None:
+                c3 = np.array([centers[i, 0], centers[i, 1], float(verts[:, 2].mean())])
+            mesh.uservert = (verts - c3).ravel().astype(np.float32)
+            mesh.userface = faces.ravel().astype(np.int32)
+            mesh.usertexcoord = uv.ravel().astype(np.float32)
+            mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
+            spec.worldbody.add_geom(
+                name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, material="slot_0_rgb", pos=c3,
+                contype=0, conaffinity=0, group=C.GROUP_HIDDEN, mass=0.0,
+            )
 
     # ---- objects ----------------------------------------------------------------------------------------
     objs = world.objects
@@ -462,14 +540,24 @@ def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: Scene
         return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, name)
 
     tile_ids = np.array([gid(f"{C.TILE_PREFIX}{i}") for i in range(len(sw))], dtype=np.intp)
-    for i, (rgb_name, ir_name) in enumerate(mat_names):
-        tile_mat_rgb[i], tile_mat_ir[i] = mid(rgb_name), mid(ir_name)
+    tile_far_ids = np.array([gid(f"{C.TILE_PREFIX}{i}_far") for i in range(len(sw))], dtype=np.intp)
+
+    def tid(name: str) -> int:
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_TEXTURE, name)
+
+    slot_names = [(f"slot_{k}_rgb", f"slot_{k}_ir") for k in range(K)]
     obj_ids = np.array([gid(nm) for nm in obj_names], dtype=np.intp)
     body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, C.TERRAIN_BODY)
     scene = Scene(
         model=model, world=world, season=season, time_of_day=time_of_day, cfg=cfg,
-        tile_geom_ids=tile_ids, tile_xy_map_m=centers.astype(np.float64), tile_radius_m=S / np.sqrt(2),
-        tile_mat_rgb=tile_mat_rgb, tile_mat_ir=tile_mat_ir,
+        tile_geom_ids=tile_ids, tile_far_geom_ids=tile_far_ids, tile_xy_map_m=centers.astype(np.float64), tile_radius_m=S / np.sqrt(2),
+        tile_tex_rgb=tile_tex_rgb, tile_tex_ir=tile_tex_ir,
+        slot_tex_rgb=np.array([tid(a) for a, _ in slot_names], np.intp),
+        slot_tex_ir=np.array([tid(b) for _, b in slot_names], np.intp),
+        slot_mat_rgb=np.array([mid(a) for a, _ in slot_names], np.intp),
+        slot_mat_ir=np.array([mid(b) for _, b in slot_names], np.intp),
+        tile_slot=np.full(len(sw), -1, np.intp), slot_tile=np.full(K, -1, np.intp),
+        slot_version=np.zeros(K, np.int64),
         obj_geom_ids=obj_ids, obj_xy_map_m=np.asarray(obj_xy, np.float64).reshape(-1, 2),
         obj_radius_m=np.asarray(obj_rad, np.float64), obj_rgba_rgb=np.asarray(rgba_rgb, np.float32).reshape(-1, 4),
         obj_rgba_ir=np.asarray(rgba_ir, np.float32).reshape(-1, 4), obj_mat_rgb=mid("obj_rgb"),
