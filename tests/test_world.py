@@ -338,3 +338,12 @@ def test_geotiff_source_needs_the_extra_or_the_file(smoke):
     w = generate_world(smoke.scenario.with_overrides(**{"satellite.geotiff_path": "/nonexistent/ortho.tif"}))
     with pytest.raises((ImportError, FileNotFoundError), match="geotiff|no such file"):
         satellite_map(w)
+
+
+def test_ponds_are_flat(default):
+    cover = landcover_raster(default, default.canvas)  # the height grid's own canvas
+    water = cover == LandCover.WATER
+    assert water.sum() > 100
+    gy, gx = np.gradient(default.height_m, default.canvas.m_per_px)
+    slope = np.hypot(gx, gy)
+    assert np.median(slope[water]) < 0.01 < np.median(slope[~water])

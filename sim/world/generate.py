@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 from sim.scenario import Scenario
-from sim.world.landcover import place_objects
+from sim.world.landcover import place_objects, water_grid
 from sim.world.model import Objects, World
 from sim.world.terrain import height_grid, hills_points
 from sim.world.trails import generate_trails
@@ -52,7 +52,11 @@ def generate_world(scenario: Scenario) -> World:
     route = trails[0].xy_map_m
     canvas = world_canvas(route, scenario.satellite.margin_m, scenario.terrain.grid_m_per_px)
     t1 = time.perf_counter()
-    heights = height_grid(scenario.terrain, canvas, scenario.seed, [(t.xy_map_m, t.width_m) for t in trails])
+    water = water_grid(scenario, canvas, canvas)
+    heights = height_grid(
+        scenario.terrain, canvas, scenario.seed, [(t.xy_map_m, t.width_m) for t in trails], water=water
+    )
+    del water
     t2 = time.perf_counter()
     world = World(
         scenario=scenario,

@@ -187,6 +187,15 @@ def landcover_raster(world: World, canvas: MapCanvas) -> np.ndarray:
     return cover_layers(world, canvas, trail_field(world, canvas))[0]
 
 
+def water_grid(scenario: Scenario, canvas: MapCanvas, world_canvas: MapCanvas) -> np.ndarray:
+    """(H,W) bool: where the water field puts ponds on `canvas` (before the trail clearance is applied), for
+    the terrain to flatten them. world_canvas: the world's canvas (sets the class shares)."""
+    xs, ys = canvas.pixel_centers_map_m()
+    patch, edge = _field_specs(scenario.seed)["water"]
+    score = coarse_grid(xs, ys, COVER_NODE_M, lambda xn, yn: patch.grid(xn, yn) + 0.12 * edge.grid(xn, yn))
+    return score > _thresholds(scenario, world_canvas)[_FIELDS.index("water")]
+
+
 def landcover_points(world: World, xy_map_m: np.ndarray) -> np.ndarray:
     """(N,) uint8 LandCover at scattered points (N,2), trails excluded (the noise classes only)."""
     return _classify(_scores_points(world.scenario.seed, xy_map_m), _thresholds(world.scenario, world.canvas))

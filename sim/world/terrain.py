@@ -333,22 +333,68 @@ def carve_trails(
     return out.astype(np.float32), weight.astype(np.float32)
 
 
+POND_SHORE_MAX_M = 15.0
+MIN_POND_M2 = 40.0
+
+
+def flatten_ponds(base_m: np.ndarray, canvas: MapCanvas, water: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Give every pond (connected component of water (H,W) bool) a flat surface at its mean terrain height,
+    with shores blending back into the terrain over 3 m + 1 m per metre of cut/fill (at most 15 m).
+
+    Returns (heights (H,W) float32, pond weight (H,W) float32: 1 on the water, 0 beyond the shore)."""
+    out = base_m.copy()
+    weight = np.zeros(base_m.shape, np.float32)
+    labels, n = ndimage.label(water)
+    if n == 0:
+        return out, weight
+    idx = np.arange(1, n + 1)
+    area_m2 = ndimage.sum_labels(np.ones_like(base_m), labels, index=idx) * canvas.m_per_px**2
+    levels = ndimage.mean(base_m, labels, index=idx)
+    pad = int(np.ceil(POND_SHORE_MAX_M / canvas.m_per_px))
+    h, w = base_m.shape
+    for k, sl in enumerate(ndimage.find_objects(labels)):
+        if area_m2[k] < MIN_POND_M2:
+            continue  # a puddle: stays on the ground as it is
+        r0, r1 = max(sl[0].start - pad, 0), min(sl[0].stop + pad, h)
+        c0, c1 = max(sl[1].start - pad, 0), min(sl[1].stop + pad, w)
+        mine = labels[r0:r1, c0:c1] == k + 1
+        d = ndimage.distance_transform_edt(~mine).astype(np.float32) * np.float32(canvas.m_per_px)
+        z = out[r0:r1, c0:c1]
+        dz = np.float32(levels[k]) - z
+        t = np.clip(d / np.minimum(np.float32(3.0) + np.abs(dz), np.float32(POND_SHORE_MAX_M)), 0.0, 1.0)
+        wk = np.where(
+            d <= POND_SHORE_MAX_M, np.float32(1.0) - t * t * (np.float32(3.0) - np.float32(2.0) * t), 0.0
+        )
+        out[r0:r1, c0:c1] = z + wk * dz  # blends of blends: continuous where shores of two ponds overlap
+        weight[r0:r1, c0:c1] = np.maximum(wk, weight[r0:r1, c0:c1])
+    return out, weight
+
+
 def height_grid(
-    cfg: TerrainConfig, canvas: MapCanvas, seed: int, trails: Sequence[tuple[np.ndarray, float]] = ()
+    cfg: TerrainConfig,
+    canvas: MapCanvas,
+    seed: int,
+    trails: Sequence[tuple[np.ndarray, float]] = (),
+    water: np.ndarray | None = None,
 ) -> np.ndarray:
     """Terrain heights (H,W) float32 metres over `canvas` (north-up, map frame), trails cut in.
 
     Hills: fBm of wavelength hill_wavelength_m scaled to relief_m peak-to-trough (1-99 percentile), plus a
-    ridged
-    octave; roughness: bumps of std roughness_m, damped to a quarter on the trails (compacted). Processed in
-    row blocks to bound memory."""
+    ridged octave; ponds (water (H,W) bool, optional) flattened; trails cut/filled (carve_trails); roughness:
+    bumps of std roughness_m, damped to a quarter on the trails (compacted) and none on water."""
     xs, ys = canvas.pixel_centers_map_m()
     rough = np.empty(canvas.shape, np.float32)
     block = max(64, 4_000_000 // max(1, canvas.width_px))
     for r0 in range(0, canvas.height_px, block):
         rough[r0 : r0 + block] = _roughness(cfg, xs, ys[r0 : r0 + block], seed)
-    base = _hills(cfg, xs, ys, seed)  # scaled by its percentiles over the whole grid
+    base = _hills(cfg, xs, ys, seed)
+    pond = None
+    if water is not None and water.any():
+        base, pond = flatten_ponds(base, canvas, water)
     heights, weight = carve_trails(base, canvas, trails)
     del base
-    heights += rough * (np.float32(1.0) - np.float32(0.75) * weight)
+    damp = np.float32(1.0) - np.float32(0.75) * weight
+    if pond is not None:
+        damp *= np.float32(1.0) - pond
+    heights += rough * damp
     return heights
