@@ -298,3 +298,34 @@ def test_model_reports_calibration():
     m = LidarSensor(w, CFG, T_bl).model
     assert m.beams == CFG.beams and m.azimuth_steps == CFG.azimuth_steps and m.max_range_m == CFG.max_range_m
     assert np.array_equal(m.T_base_lidar, T_bl)
+
+
+def test_fast_object_pass_matches_the_per_ray_reference_exactly():
+    """Many random trees, bushes and rocks, a tilted moving LiDAR: the per-column pass equals the DDA."""
+    rng = np.random.default_rng(11)
+    w = synthetic_world()
+    specs = []
+    for _ in range(400):
+        kind = int(rng.integers(0, 3))
+        x, y = rng.uniform(-55, 55, 2)
+        if kind == ObjectKind.TREE:
+            h = rng.uniform(3, 10)
+            specs.append((kind, x, y, rng.uniform(0.1, 0.4), h, h,
+                          rng.uniform(1, 3.5), rng.uniform(1.5, 4.5)))
+        elif kind == ObjectKind.BUSH:
+            specs.append((kind, x, y, 0.0, 0.0, 0.5, rng.uniform(0.5, 1.5), rng.uniform(0.4, 1.0)))
+        else:
+            specs.append((kind, x, y, 0.0, 0.0, 0.1, rng.uniform(0.3, 1.2), rng.uniform(0.2, 0.6)))
+    w = objects_on(w, specs)
+    cfg = LidarConfig(beams=64, azimuth_steps=512)
+    s = LidarSensor(w, cfg, np.eye(4))
+    T, _ = column_poses(w, cfg.azimuth_steps, speed_m_s=6.0, yaw_rate=0.4)
+    roll, pitch = np.deg2rad(7.0), np.deg2rad(4.0)
+    Rx = np.array([[1, 0, 0], [0, np.cos(roll), -np.sin(roll)], [0, np.sin(roll), np.cos(roll)]])
+    Ry = np.array([[np.cos(pitch), 0, np.sin(pitch)], [0, 1, 0], [-np.sin(pitch), 0, np.cos(pitch)]])
+    for TT in (T, T @ np.block([[Rx @ Ry, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]])):
+        r1, k1, o1 = s.cast(TT, foliage_seed=9)
+        r2, k2, o2 = s.cast(TT, foliage_seed=9, reference=True)
+        assert {HIT_TRUNK, HIT_FOLIAGE, HIT_ROCK} <= set(np.unique(k1).tolist())
+        assert np.array_equal(k1, k2) and np.array_equal(o1, o2)
+        assert np.array_equal(r1, r2)

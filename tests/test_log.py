@@ -136,3 +136,26 @@ def test_bad_paths_and_inputs_give_clear_errors(tmp_path):
     (p / "frames" / "000000.npz").unlink()
     with pytest.raises(LogError, match="frame file missing"):
         list(read_log(p))
+
+
+def test_live_simulation_frames_round_trip(tmp_path):
+    """The frames a live Simulation produced (LiDAR, six cameras, IMU, GNSS, truth) come back bitwise."""
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from sim.scenario import load_scenario
+    from sim.simulation import Simulation
+
+    sc = load_scenario("smoke").with_overrides(**{
+        "sensors.lidar.beams": 16, "sensors.lidar.azimuth_steps": 128,
+        "sensors.camera.width_px": 64, "sensors.camera.height_px": 40})
+    s = Simulation(sc, seed=4)
+    live = [s.step_frame() for _ in range(3)]
+    assert all(f.scan is not None and len(f.images) == 6 and f.truth is not None for f in live)
+    p = write_log(tmp_path / "drive", s.rig, live, {"scenario": sc.model_dump(mode="json"), "seed": 4})
+    lg = read_log(p)
+    assert all(frames_equal(a, b) for a, b in zip(live, lg, strict=True))
+    assert lg.metadata["scenario"]["name"] == "smoke"
+    assert [c.name for c in lg.rig.cameras] == [c.name for c in s.rig.cameras]
+    for c0, c1 in zip(s.rig.cameras, lg.rig.cameras, strict=True):
+        assert c0.K.tobytes() == c1.K.tobytes() and c0.T_base_cam.tobytes() == c1.T_base_cam.tobytes()

@@ -125,10 +125,10 @@ def _terrain_column(
     The beams of a column lie in one plane through the LiDAR origin o, spanned by u (the column's direction at
     zero elevation) and v (the LiDAR's z axis): beam b is d_b = cos(el_b) u + sin(el_b) v. Walk the terrain's
     cross-section with that plane once, in steps of half a height cell along u: at abscissa a the section's
-    ordinate is b(a) (solved with a few Newton steps along v from the previous sample). Beam b is under the
+    ordinate is b(a) (one Newton step along v from the previous sample). Beam b is under the
     terrain at a iff b(a) >= a tan(el_b), so, beams being sorted by elevation, a single pass finds each beam's
-    first crossing (occlusion included) in O(samples + beams). Each crossing is then refined on the beam's own
-    ray by bisection and a secant step on f(s) = z_ray(s) - h(xy_ray(s)).
+    first crossing (occlusion included) in O(samples + beams). Each crossing is then bracketed and refined on
+    the beam's own ray (Illinois regula falsi on f(s) = z_ray(s) - h(xy_ray(s))).
     """
     inv_m = 1.0 / m_per_px
     h, w = z.shape
@@ -147,35 +147,51 @@ def _terrain_column(
     a_prev = 0.0
     for k in range(1, n_steps + 1):
         a = k * step
-        for _ in range(4):  # Newton along v (v is within a few degrees of vertical)
-            px = ox + a * ux + bb * vx
-            py = oy + a * uy + bb * vy
-            g = oz + a * uz + bb * vz - _height(px, py, z, x_min, y_max, inv_m, h, w)
-            bb -= g / vz
-            if abs(g) < 1e-5:
-                break
+        # One Newton step along v from the previous sample's ordinate (exact when v is vertical; the residual
+        # is tiny for a tilted LiDAR, and the crossing is bracketed again on each beam's exact ray below).
+        g = oz + a * uz + bb * vz - _height(ox + a * ux + bb * vx, oy + a * uy + bb * vy, z, x_min, y_max,
+                                            inv_m, h, w)
+        bb -= g / vz
         while beam < n_beams and bb >= a * tan_el[beam]:
-            # Beam crosses between a_prev and a: refine on its ray.
             ce = cos_el[beam]
             se = tan_el[beam] * ce
             dx = ce * ux + se * vx
             dy = ce * uy + se * vy
             dz = ce * uz + se * vz
+            ds = step / ce
             lo = a_prev / ce
             hi = a / ce
             flo = oz + lo * dz - _height(ox + lo * dx, oy + lo * dy, z, x_min, y_max, inv_m, h, w)
             fhi = oz + hi * dz - _height(ox + hi * dx, oy + hi * dy, z, x_min, y_max, inv_m, h, w)
-            if flo > 0.0 and fhi <= 0.0:
-                for _ in range(10):
-                    mid = 0.5 * (lo + hi)
+            while flo <= 0.0:  # crossed earlier than the section says: walk back (f(0) > 0 stops this)
+                hi, fhi = lo, flo
+                lo = max(lo - ds, 0.0)
+                flo = oz + lo * dz - _height(ox + lo * dx, oy + lo * dy, z, x_min, y_max, inv_m, h, w)
+            while fhi > 0.0 and hi < s_max:  # crosses later: walk forward on the exact ray
+                lo, flo = hi, fhi
+                hi = hi + ds
+                fhi = oz + hi * dz - _height(ox + hi * dx, oy + hi * dy, z, x_min, y_max, inv_m, h, w)
+            if fhi <= 0.0:
+                # Illinois (modified regula falsi) on the bracket: f is piecewise quadratic along the ray (the
+                # bilinear surface), so a few steps reach ~1e-5 m; the bracket is kept throughout.
+                side = 0
+                wlo, whi = flo, fhi  # Illinois-weighted end values
+                s_hit = hi
+                for _ in range(12):
+                    mid = (lo * whi - hi * wlo) / (whi - wlo)
                     fm = oz + mid * dz - _height(ox + mid * dx, oy + mid * dy, z, x_min, y_max, inv_m, h, w)
+                    s_hit = mid
+                    if abs(fm) < 1e-6 or hi - lo < 1e-6:
+                        break
                     if fm > 0.0:
-                        lo, flo = mid, fm
+                        lo, wlo = mid, fm
+                        whi = whi * 0.5 if side == 1 else whi
+                        side = 1
                     else:
-                        hi, fhi = mid, fm
-                out_s[beam] = lo + (hi - lo) * flo / (flo - fhi)
-            else:  # the section and the ray disagree by a Newton residual: take the bracket's end
-                out_s[beam] = hi
+                        hi, whi = mid, fm
+                        wlo = wlo * 0.5 if side == -1 else wlo
+                        side = -1
+                out_s[beam] = s_hit
             beam += 1
         if beam == n_beams:
             return
@@ -190,6 +206,206 @@ def _uniform_hash(seed, k):
     x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
     x = x ^ (x >> np.uint64(31))
     return (float(x >> np.uint64(11)) + 0.5) * (1.0 / 9007199254740992.0)
+
+
+@numba.njit(cache=True, inline="always")
+def _test_trunk(ox, oy, oz, dx, dy, dz, k, s_best, kind_best, obj_best, o_x, o_y, o_zg, o_tr, o_th):
+    """Ray vs object k's trunk (vertical cylinder from the ground to trunk height); keeps the nearer hit."""
+    ex = ox - o_x[k]
+    ey = oy - o_y[k]
+    r = o_tr[k]
+    a = dx * dx + dy * dy
+    if a > 1e-12:
+        b = ex * dx + ey * dy
+        c = ex * ex + ey * ey - r * r
+        disc = b * b - a * c
+        if disc >= 0.0:
+            s0 = (-b - math.sqrt(disc)) / a
+            if 0.0 <= s0 < s_best:
+                zh = oz + s0 * dz
+                if o_zg[k] <= zh <= o_zg[k] + o_th[k]:
+                    return s0, 2, k
+    return s_best, kind_best, obj_best
+
+
+@numba.njit(cache=True, inline="always")
+def _test_ellipsoid(ox, oy, oz, dx, dy, dz, k, s_best, kind_best, obj_best, seed,
+                    o_kind, o_x, o_y, o_zg, o_cc, o_cr, o_ch, o_ext):
+    """Ray vs object k's ellipsoid: solid (rocks, or foliage with k_ext = 0) or Beer-Lambert foliage."""
+    rh = o_cr[k]
+    rv = o_ch[k]
+    qx = (ox - o_x[k]) / rh
+    qy = (oy - o_y[k]) / rh
+    qz = (oz - (o_zg[k] + o_cc[k])) / rv
+    ux = dx / rh
+    uy = dy / rh
+    uz = dz / rv
+    a = ux * ux + uy * uy + uz * uz
+    b = qx * ux + qy * uy + qz * uz
+    c = qx * qx + qy * qy + qz * qz - 1.0
+    disc = b * b - a * c
+    if disc >= 0.0:
+        sq = math.sqrt(disc)
+        s0 = (-b - sq) / a
+        s1 = (-b + sq) / a
+        if s1 > 0.0 and s0 < s_best:
+            entry = max(s0, 0.0)
+            ext = o_ext[k]
+            if ext <= 0.0:  # solid: a rock, or foliage made opaque
+                return entry, (4 if o_kind[k] == 2 else 3), k
+            depth = -math.log(_uniform_hash(seed, k)) / ext  # foliage: Beer-Lambert depth
+            s_hit = entry + depth
+            if s_hit < s1 and s_hit < s_best:
+                return s_hit, 3, k
+    return s_best, kind_best, obj_best
+
+
+@numba.njit(cache=True, inline="always")
+def _ellipsoid_beams(ox, oy, oz, ux, uy, uz, vx, vy, vz, cx, cy, cz, rh, rv, tan_el):
+    """Beams of a column whose lines meet an axis-aligned ellipsoid, as two index ranges [b0,b1), [b2,b3).
+
+    In the column's plane, direction w = (1, tau) (tau = tan(el)) along u + tau v meets the ellipsoid
+    (p-c)^T D (p-c) = 1 iff the ray quadratic t^2 w'Mw + 2t g'w + f = 0 has real roots, i.e.
+    Q(tau) = w'(g g' - f M)w >= 0 -- a quadratic inequality in tau solved once for all beams. (Whether the
+    hit is in front of the sensor is left to the exact per-beam test.) The ranges are widened slightly so
+    that round-off never drops a beam at an edge.
+    """
+    n = tan_el.shape[0]
+    ih = 1.0 / (rh * rh)
+    iv = 1.0 / (rv * rv)
+    qx = ox - cx
+    qy = oy - cy
+    qz = oz - cz
+    m00 = (ux * ux + uy * uy) * ih + uz * uz * iv
+    m01 = (ux * vx + uy * vy) * ih + uz * vz * iv
+    m11 = (vx * vx + vy * vy) * ih + vz * vz * iv
+    g0 = (ux * qx + uy * qy) * ih + uz * qz * iv
+    g1 = (vx * qx + vy * qy) * ih + vz * qz * iv
+    f = (qx * qx + qy * qy) * ih + qz * qz * iv - 1.0
+    if f <= 0.0:  # the origin is inside: every beam
+        return 0, n, n, n
+    p00 = g0 * g0 - f * m00
+    p01 = g0 * g1 - f * m01
+    p11 = g1 * g1 - f * m11
+    disc = p01 * p01 - p00 * p11
+    eps = 1e-6
+    if p11 < 0.0:
+        if disc < 0.0:
+            return 0, 0, 0, 0
+        sq = math.sqrt(disc)
+        r1 = (-p01 + sq) / p11
+        r2 = (-p01 - sq) / p11
+        lo = min(r1, r2) - eps
+        hi = max(r1, r2) + eps
+        return np.searchsorted(tan_el, lo), np.searchsorted(tan_el, hi, side="right"), n, n
+    if disc <= 0.0 or p11 < 1e-300:
+        return 0, n, n, n  # Q >= 0 (almost) everywhere: let the exact tests decide
+    sq = math.sqrt(disc)
+    r1 = (-p01 - sq) / p11
+    r2 = (-p01 + sq) / p11
+    return (0, np.searchsorted(tan_el, r1 + eps, side="right"), np.searchsorted(tan_el, r2 - eps), n)
+
+
+@numba.njit(cache=True)
+def _objects_column(
+    ox, oy, oz, ux, uy, uz, vx, vy, vz, cos_el, sin_el, tan_el, s_max, best_s, best_kind, best_obj, ray0,
+    scan_seed, cc_start, cc_items, g_x0, g_y0, g_cell, g_nx, g_ny, rh_max, rv_max, zc_lo, zc_hi,
+    o_kind, o_x, o_y, o_zg, o_tr, o_th, o_cc, o_cr, o_ch, o_ext,
+):
+    """Objects seen by one column, updating the per-beam nearest hits (best_* arrays, length B).
+
+    Candidates: objects whose centre lies in the band of the object grid (registered by centre cell) that the
+    column's plane can reach: along its horizontal direction up to the farthest terrain hit, and across it
+    as far as an object of the largest size at any height can still cut the (possibly tilted) plane. For each
+    candidate, `_ellipsoid_beams` gives the beams whose lines meet its crown/rock ellipsoid or the bounding
+    ellipsoid of its trunk, and only those get the exact ray tests.
+    """
+    n_beams = tan_el.shape[0]
+    # plane normal n = u x v
+    nx = uy * vz - uz * vy
+    ny = uz * vx - ux * vz
+    nz = ux * vy - uy * vx
+    nxy = math.sqrt(nx * nx + ny * ny)
+    uxy = math.sqrt(ux * ux + uy * uy)
+    vxy = math.sqrt(vx * vx + vy * vy)
+    if nxy < 0.2 or uxy < 0.2:
+        return  # LiDAR lying on its side (rolled-over vehicle): objects are not modelled
+    wx = ux / uxy  # horizontal direction of the column
+    wy = uy / uxy
+    lam_end = 0.0
+    for b in range(n_beams):
+        sb = min(best_s[b], s_max)
+        lam_end = max(lam_end, sb * (cos_el[b] * uxy + abs(sin_el[b]) * vxy))
+    dzc = max(abs(zc_hi - oz), abs(zc_lo - oz))
+    half_w = (rh_max * nxy + (rv_max + dzc) * abs(nz)) / nxy
+    lam0 = -rh_max - half_w
+    lam1 = lam_end + rh_max + half_w
+    x_a = ox + lam0 * wx
+    x_b = ox + lam1 * wx
+    y_a = oy + lam0 * wy
+    y_b = oy + lam1 * wy
+    major_x = abs(wx) >= abs(wy)
+    if major_x:
+        i_lo = int(math.floor((min(x_a, x_b) - g_x0) / g_cell))
+        i_hi = int(math.floor((max(x_a, x_b) - g_x0) / g_cell))
+        i_lo = max(i_lo, 0)
+        i_hi = min(i_hi, g_nx - 1)
+        widen = half_w / abs(wx)
+    else:
+        i_lo = int(math.floor((min(y_a, y_b) - g_y0) / g_cell))
+        i_hi = int(math.floor((max(y_a, y_b) - g_y0) / g_cell))
+        i_lo = max(i_lo, 0)
+        i_hi = min(i_hi, g_ny - 1)
+        widen = half_w / abs(wy)
+    for i in range(i_lo, i_hi + 1):
+        # the band's extent across the major axis within this slab of cells
+        if major_x:
+            s0 = max(g_x0 + i * g_cell, min(x_a, x_b))
+            s1 = min(g_x0 + (i + 1) * g_cell, max(x_a, x_b))
+            c0 = oy + (s0 - ox) * wy / wx
+            c1 = oy + (s1 - ox) * wy / wx
+            j_lo = max(int(math.floor((min(c0, c1) - widen - g_y0) / g_cell)), 0)
+            j_hi = min(int(math.floor((max(c0, c1) + widen - g_y0) / g_cell)), g_ny - 1)
+        else:
+            s0 = max(g_y0 + i * g_cell, min(y_a, y_b))
+            s1 = min(g_y0 + (i + 1) * g_cell, max(y_a, y_b))
+            c0 = ox + (s0 - oy) * wx / wy
+            c1 = ox + (s1 - oy) * wx / wy
+            j_lo = max(int(math.floor((min(c0, c1) - widen - g_x0) / g_cell)), 0)
+            j_hi = min(int(math.floor((max(c0, c1) + widen - g_x0) / g_cell)), g_nx - 1)
+        for j in range(j_lo, j_hi + 1):
+            cell = (j * g_nx + i) if major_x else (i * g_nx + j)
+            for q in range(cc_start[cell], cc_start[cell + 1]):
+                k = cc_items[q]
+                for part in range(2):
+                    if part == 0:  # crown / bush / rock ellipsoid
+                        rh = o_cr[k]
+                        rv = o_ch[k]
+                        cz = o_zg[k] + o_cc[k]
+                    else:  # trunk: its bounding ellipsoid (semi-axes sqrt(2) r and sqrt(2) h/2)
+                        rh = o_tr[k] * 1.4142135623730951
+                        rv = o_th[k] * 0.7071067811865476
+                        cz = o_zg[k] + 0.5 * o_th[k]
+                    if rh <= 0.0 or rv <= 0.0:
+                        continue
+                    b0, b1, b2, b3 = _ellipsoid_beams(ox, oy, oz, ux, uy, uz, vx, vy, vz, o_x[k], o_y[k], cz,
+                                                      rh, rv, tan_el)
+                    for rng_i in range(2):
+                        lo = b0 if rng_i == 0 else b2
+                        hi = b1 if rng_i == 0 else b3
+                        for b in range(lo, hi):
+                            dx = cos_el[b] * ux + sin_el[b] * vx
+                            dy = cos_el[b] * uy + sin_el[b] * vy
+                            dz = cos_el[b] * uz + sin_el[b] * vz
+                            if part == 0:
+                                seed = scan_seed + np.uint64(ray0 + b) * np.uint64(0xD1B54A32D192ED03)
+                                best_s[b], best_kind[b], best_obj[b] = _test_ellipsoid(
+                                    ox, oy, oz, dx, dy, dz, k, best_s[b], best_kind[b], best_obj[b], seed,
+                                    o_kind, o_x, o_y, o_zg, o_cc, o_cr, o_ch, o_ext)
+                            else:
+                                best_s[b], best_kind[b], best_obj[b] = _test_trunk(
+                                    ox, oy, oz, dx, dy, dz, k, best_s[b], best_kind[b], best_obj[b],
+                                    o_x, o_y, o_zg, o_tr, o_th)
 
 
 @numba.njit(cache=True)
@@ -250,55 +466,13 @@ def _hit_objects(
         if z_low <= cell_top[cell]:
             for q in range(cell_start[cell], cell_start[cell + 1]):
                 k = cell_items[q]
-                cx = o_x[k]
-                cy = o_y[k]
-                ex = ox - cx
-                ey = oy - cy
-                # Trunk: vertical cylinder from the ground up to trunk height.
-                r = o_tr[k]
-                if r > 0.0:
-                    a = dx * dx + dy * dy
-                    if a > 1e-12:
-                        b = ex * dx + ey * dy
-                        c = ex * ex + ey * ey - r * r
-                        disc = b * b - a * c
-                        if disc >= 0.0:
-                            s0 = (-b - math.sqrt(disc)) / a
-                            if 0.0 <= s0 < s_best:
-                                zh = oz + s0 * dz
-                                if o_zg[k] <= zh <= o_zg[k] + o_th[k]:
-                                    s_best, kind_best, obj_best = s0, 2, k
-                # Ellipsoid: crown, bush or rock.
-                rh = o_cr[k]
-                rv = o_ch[k]
-                if rh > 0.0 and rv > 0.0:
-                    ez = oz - (o_zg[k] + o_cc[k])
-                    qx = ex / rh
-                    qy = ey / rh
-                    qz = ez / rv
-                    ux = dx / rh
-                    uy = dy / rh
-                    uz = dz / rv
-                    a = ux * ux + uy * uy + uz * uz
-                    b = qx * ux + qy * uy + qz * uz
-                    c = qx * qx + qy * qy + qz * qz - 1.0
-                    disc = b * b - a * c
-                    if disc >= 0.0:
-                        sq = math.sqrt(disc)
-                        s0 = (-b - sq) / a
-                        s1 = (-b + sq) / a
-                        if s1 > 0.0 and s0 < s_best:
-                            entry = max(s0, 0.0)
-                            ext = o_ext[k]
-                            if ext <= 0.0:  # solid: a rock, or foliage made opaque
-                                if entry < s_best:
-                                    s_best, kind_best, obj_best = entry, (4 if o_kind[k] == 2 else 3), k
-                            else:  # foliage: Beer-Lambert depth
-                                u = _uniform_hash(seed, k)
-                                depth = -math.log(u) / ext
-                                s_hit = entry + depth
-                                if s_hit < s1 and s_hit < s_best:
-                                    s_best, kind_best, obj_best = s_hit, 3, k
+                if o_tr[k] > 0.0:
+                    s_best, kind_best, obj_best = _test_trunk(
+                        ox, oy, oz, dx, dy, dz, k, s_best, kind_best, obj_best, o_x, o_y, o_zg, o_tr, o_th)
+                if o_cr[k] > 0.0 and o_ch[k] > 0.0:
+                    s_best, kind_best, obj_best = _test_ellipsoid(
+                        ox, oy, oz, dx, dy, dz, k, s_best, kind_best, obj_best, seed,
+                        o_kind, o_x, o_y, o_zg, o_cc, o_cr, o_ch, o_ext)
         # next cell
         if t_max_x < t_max_y:
             ix += step_x
@@ -317,11 +491,62 @@ def _hit_objects(
 def _cast_scan(
     origins, rots, cos_el, sin_el, cos_az, sin_az, scan_seed, s_max,
     z, x_min, y_max, m_per_px,
-    cell_start, cell_items, cell_top, g_x0, g_y0, g_cell, g_nx, g_ny,
+    cc_start, cc_items, g_x0, g_y0, g_cell, g_nx, g_ny, rh_max, rv_max, zc_lo, zc_hi,
     o_kind, o_x, o_y, o_zg, o_tr, o_th, o_cc, o_cr, o_ch, o_ext,
     out_range, out_kind, out_obj,
 ):
     """Cast C*B rays; ray i = j*B + b is column j, beam b. Writes range (inf = miss), hit kind and object."""
+    n_cols = origins.shape[0]
+    n_beams = cos_el.shape[0]
+    have_objects = cc_items.shape[0] > 0
+    tan_el = sin_el / cos_el
+    for j in numba.prange(n_cols):
+        ox = origins[j, 0]
+        oy = origins[j, 1]
+        oz = origins[j, 2]
+        ux = rots[j, 0, 0] * cos_az[j] + rots[j, 0, 1] * sin_az[j]
+        uy = rots[j, 1, 0] * cos_az[j] + rots[j, 1, 1] * sin_az[j]
+        uz = rots[j, 2, 0] * cos_az[j] + rots[j, 2, 1] * sin_az[j]
+        vx = rots[j, 0, 2]
+        vy = rots[j, 1, 2]
+        vz = rots[j, 2, 2]
+        best_s = np.empty(n_beams)
+        if vz > 0.2:
+            _terrain_column(ox, oy, oz, ux, uy, uz, vx, vy, vz, cos_el, tan_el, s_max, z, x_min, y_max,
+                            m_per_px, best_s)
+        else:  # LiDAR on its side (vehicle rolled over): no terrain model for that
+            best_s[:] = np.inf
+        best_kind = np.zeros(n_beams, dtype=np.int8)
+        best_obj = np.full(n_beams, -1, dtype=np.int32)
+        for b in range(n_beams):
+            if best_s[b] <= s_max:
+                best_kind[b] = 1
+            else:
+                best_s[b] = s_max
+        if have_objects:
+            _objects_column(
+                ox, oy, oz, ux, uy, uz, vx, vy, vz, cos_el, sin_el, tan_el, s_max,
+                best_s, best_kind, best_obj, j * n_beams, scan_seed, cc_start, cc_items,
+                g_x0, g_y0, g_cell, g_nx, g_ny, rh_max, rv_max, zc_lo, zc_hi,
+                o_kind, o_x, o_y, o_zg, o_tr, o_th, o_cc, o_cr, o_ch, o_ext,
+            )
+        for b in range(n_beams):
+            i = j * n_beams + b
+            out_range[i] = best_s[b] if best_kind[b] != 0 else np.inf
+            out_kind[i] = best_kind[b]
+            out_obj[i] = best_obj[b]
+
+
+@numba.njit(cache=True, parallel=True)
+def _cast_scan_reference(
+    origins, rots, cos_el, sin_el, cos_az, sin_az, scan_seed, s_max,
+    z, x_min, y_max, m_per_px,
+    cell_start, cell_items, cell_top, g_x0, g_y0, g_cell, g_nx, g_ny,
+    o_kind, o_x, o_y, o_zg, o_tr, o_th, o_cc, o_cr, o_ch, o_ext,
+    out_range, out_kind, out_obj,
+):
+    """Reference cast (for tests): terrain as in _cast_scan, objects by a per-ray 2D DDA through the grid of
+    object footprints. Slower, but simple; the two must agree exactly."""
     n_cols = origins.shape[0]
     n_beams = cos_el.shape[0]
     have_objects = cell_items.shape[0] > 0
@@ -360,6 +585,39 @@ def _cast_scan(
             out_range[i] = s if kind != 0 else np.inf
             out_kind[i] = kind
             out_obj[i] = obj
+
+
+@numba.njit(cache=True)
+def _count_returns(r, kind, min_r):
+    n = 0
+    for i in range(r.shape[0]):
+        if kind[i] != 0 and r[i] >= min_r:
+            n += 1
+    return n
+
+
+@numba.njit(cache=True)
+def _assemble_points(r, kind, min_r, max_r, noise, lost, dirs, t_cols, n_beams):
+    """Noisy points of the returns in ray order; the k-th return (as counted by _count_returns) gets noise[k]
+    and lost[k]. Returns (points (N,3), t_point (N,), ring (N,) uint16)."""
+    n = noise.shape[0]
+    pts = np.empty((n, 3))
+    tp = np.empty(n)
+    ring = np.empty(n, dtype=np.uint16)
+    k = 0
+    m = 0
+    for i in range(r.shape[0]):
+        if kind[i] != 0 and r[i] >= min_r:
+            rr = r[i] + noise[k]
+            if not lost[k] and min_r <= rr <= max_r:
+                pts[m, 0] = rr * dirs[i, 0]
+                pts[m, 1] = rr * dirs[i, 1]
+                pts[m, 2] = rr * dirs[i, 2]
+                tp[m] = t_cols[i // n_beams]
+                ring[m] = i % n_beams
+                m += 1
+            k += 1
+    return pts[:m].copy(), tp[:m].copy(), ring[:m].copy()
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -407,6 +665,34 @@ def _object_grid(world: World, cell_m: float):
     return cell_start, items_a, cell_top, x0, y0, nx, ny
 
 
+def _center_grid(world: World, cell_m: float):
+    """CSR uniform grid of object *centres* (each object in exactly one cell) and the size bounds the
+    per-column object pass needs. Returns (cell_start, items, x0, y0, nx, ny, rh_max, rv_max, zc_lo, zc_hi):
+    rh_max / rv_max bound the horizontal / vertical semi-axes of every crown, rock and trunk-bounding
+    ellipsoid, [zc_lo, zc_hi] the heights of their centres."""
+    o = world.objects
+    if len(o) == 0:
+        return (np.zeros(2, np.int64), np.zeros(0, np.int64), 0.0, 0.0, 1, 1, 0.0, 0.0, 0.0, 0.0)
+    xy = o.xy_map_m
+    x0 = float(xy[:, 0].min()) - 1e-3
+    y0 = float(xy[:, 1].min()) - 1e-3
+    nx = max(1, int(np.ceil((float(xy[:, 0].max()) + 1e-3 - x0) / cell_m)))
+    ny = max(1, int(np.ceil((float(xy[:, 1].max()) + 1e-3 - y0) / cell_m)))
+    ix = np.floor((xy[:, 0] - x0) / cell_m).astype(np.int64).clip(0, nx - 1)
+    iy = np.floor((xy[:, 1] - y0) / cell_m).astype(np.int64).clip(0, ny - 1)
+    cell = iy * nx + ix
+    items = np.argsort(cell, kind="stable").astype(np.int64)
+    cell_start = np.zeros(nx * ny + 1, dtype=np.int64)
+    np.cumsum(np.bincount(cell, minlength=nx * ny), out=cell_start[1:])
+    trunk = (o.trunk_radius_m > 0) & (o.trunk_height_m > 0)
+    rh = np.concatenate([o.crown_radius_m, np.sqrt(2.0) * o.trunk_radius_m[trunk]])
+    rv = np.concatenate([o.crown_half_height_m, np.sqrt(0.5) * o.trunk_height_m[trunk]])
+    zc = np.concatenate([o.ground_z_m + o.crown_center_height_m,
+                         (o.ground_z_m + 0.5 * o.trunk_height_m)[trunk]])
+    return (cell_start, items, x0, y0, nx, ny, float(rh.max()), float(rv.max()), float(zc.min()),
+            float(zc.max()))
+
+
 class LidarSensor:
     """A rolling spinning LiDAR over a World (see the module docstring for geometry, noise and foliage).
 
@@ -438,10 +724,10 @@ class LidarSensor:
         az = column_azimuths_rad(cfg)
         self._cos_el, self._sin_el = np.cos(el), np.sin(el)
         self._cos_az, self._sin_az = np.cos(az), np.sin(az)
-        # Unit directions in the LiDAR frame, (C,B,3): the measured point is range * direction.
-        self._dirs_lidar = np.stack(
+        # Unit directions in the LiDAR frame, (C*B,3), ray i = column*B + beam: a point is range * direction.
+        self._dirs_flat = np.ascontiguousarray(np.stack(
             [np.outer(self._cos_az, self._cos_el), np.outer(self._sin_az, self._cos_el),
-             np.broadcast_to(self._sin_el, (cfg.azimuth_steps, cfg.beams))], axis=-1)
+             np.broadcast_to(self._sin_el, (cfg.azimuth_steps, cfg.beams))], axis=-1).reshape(-1, 3))
 
         z = np.ascontiguousarray(world.height_m, dtype=np.float64)
         if z.ndim != 2 or min(z.shape) < 2:
@@ -449,9 +735,10 @@ class LidarSensor:
         self._z = z
 
         o = world.objects
-        self._cell_start, self._cell_items, self._cell_top, gx0, gy0, gnx, gny = _object_grid(
-            world, _OBJ_GRID_CELL_M)
-        self._grid = (float(gx0), float(gy0), float(_OBJ_GRID_CELL_M), int(gnx), int(gny))
+        cs, ci, gx0, gy0, gnx, gny, rh_max, rv_max, zc_lo, zc_hi = _center_grid(world, _OBJ_GRID_CELL_M)
+        self._centers = (cs, ci, float(gx0), float(gy0), float(_OBJ_GRID_CELL_M), int(gnx), int(gny), rh_max,
+                         rv_max, zc_lo, zc_hi)
+        self._footprints = None  # the reference cast's grid, built on first use
         ext = np.zeros(len(o), dtype=np.float64)
         kinds = np.asarray(o.kind, dtype=np.int64)
         ext[kinds == int(ObjectKind.TREE)] = crown_extinction_per_m
@@ -470,14 +757,15 @@ class LidarSensor:
         return self._model
 
     def cast(
-        self, T_map_lidar_cols: np.ndarray, foliage_seed: int = 0
+        self, T_map_lidar_cols: np.ndarray, foliage_seed: int = 0, reference: bool = False
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact (noise-free) ray cast of one revolution.
 
         T_map_lidar_cols: (C,4,4) LiDAR pose per column; foliage_seed: seed of the foliage depths (each ray
         and object gets its own uniform from a splitmix64 hash of (seed, ray, object)).
         Returns (range_m (C,B) float64, inf = no surface within max range; kind (C,B) int8, HIT_*;
-        object (C,B) int32 index into world.objects, -1 for terrain/none).
+        object (C,B) int32 index into world.objects, -1 for terrain/none). reference=True casts the objects
+        with the simple per-ray DDA instead (slower; used by the tests as an oracle for the fast path).
         """
         C, B = self.cfg.azimuth_steps, self.cfg.beams
         T = np.asarray(T_map_lidar_cols, dtype=np.float64)
@@ -490,12 +778,17 @@ class LidarSensor:
         out_kind = np.empty(C * B, dtype=np.int8)
         out_obj = np.empty(C * B, dtype=np.int32)
         c = self.world.canvas
-        _cast_scan(
-            origins, rots, self._cos_el, self._sin_el, self._cos_az, self._sin_az, np.uint64(foliage_seed),
-            float(self.cfg.max_range_m), self._z, float(c.x_min_m), float(c.y_max_m), float(c.m_per_px),
-            self._cell_start, self._cell_items, self._cell_top, *self._grid, *self._obj,
-            out_range, out_kind, out_obj,
-        )
+        common = (origins, rots, self._cos_el, self._sin_el, self._cos_az, self._sin_az,
+                  np.uint64(foliage_seed), float(self.cfg.max_range_m), self._z, float(c.x_min_m),
+                  float(c.y_max_m), float(c.m_per_px))
+        if reference:
+            if self._footprints is None:
+                cs, ci, ct, gx0, gy0, gnx, gny = _object_grid(self.world, _OBJ_GRID_CELL_M)
+                self._footprints = (cs, ci, ct, float(gx0), float(gy0), float(_OBJ_GRID_CELL_M), int(gnx),
+                                    int(gny))
+            _cast_scan_reference(*common, *self._footprints, *self._obj, out_range, out_kind, out_obj)
+        else:
+            _cast_scan(*common, *self._centers, *self._obj, out_range, out_kind, out_obj)
         return out_range.reshape(C, B), out_kind.reshape(C, B), out_obj.reshape(C, B)
 
     def scan(self, T_map_lidar_cols: np.ndarray, t_cols_s: np.ndarray, rng: np.random.Generator) -> LidarScan:
@@ -517,16 +810,11 @@ class LidarSensor:
         # ray order), so the same Generator state gives the same scan.
         foliage_seed = int(rng.integers(0, 2**63))
         true_range, kind, _ = self.cast(T_map_lidar_cols, foliage_seed)
-        hit = (kind != HIT_NONE) & (true_range >= self.cfg.min_range_m)  # nearer: blind zone, no return
-        cols, beams = np.nonzero(hit)  # row-major: column then beam (time order)
-        n = len(cols)
-        r = true_range[cols, beams] + rng.standard_normal(n) * self.cfg.range_noise_std_m
-        keep = (rng.random(n) >= self.cfg.dropout) & (r >= self.cfg.min_range_m) & (r <= self.cfg.max_range_m)
-        cols, beams, r = cols[keep], beams[keep], r[keep]
-        pts = self._dirs_lidar[cols, beams] * r[:, None]
-        return LidarScan(
-            t_s=float(t[-1]),
-            points_lidar_m=np.ascontiguousarray(pts, dtype=np.float64),
-            t_point_s=t[cols].copy(),
-            ring=beams.astype(np.uint16),
-        )
+        r_flat, k_flat = true_range.reshape(-1), kind.reshape(-1)
+        n = _count_returns(r_flat, k_flat, float(self.cfg.min_range_m))  # nearer: blind zone, no return
+        noise = rng.standard_normal(n) * self.cfg.range_noise_std_m
+        lost = rng.random(n) < self.cfg.dropout
+        pts, t_point, ring = _assemble_points(
+            r_flat, k_flat, float(self.cfg.min_range_m), float(self.cfg.max_range_m), noise, lost,
+            self._dirs_flat, t, self.cfg.beams)
+        return LidarScan(t_s=float(t[-1]), points_lidar_m=pts, t_point_s=t_point, ring=ring)
