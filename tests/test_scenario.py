@@ -31,7 +31,7 @@ def test_there_are_the_required_scenes():
 def test_every_scene_validates(path):
     sc = load_scenario(path)
     assert sc.name == path.stem
-    assert sc.satellite.margin_m >= 50.0
+    assert sc.satellite.margin_m >= 100.0  # the map covers the route with at least 100 m
 
 
 def test_scene_lengths_match_their_purpose():
