@@ -212,7 +212,7 @@ def _roughness(cfg: TerrainConfig, xs: np.ndarray, ys: np.ndarray, seed: int) ->
     """Small-scale bumps (H,W) float32 metres, std roughness_m, wavelengths about 0.5-5 m."""
     cell = max(2.5, 2.0 * cfg.grid_m_per_px)
     z = Fbm(cell, 3, noise_seed(seed, "rough"), gain=0.6).grid(xs, ys)
-    return z * np.float32(cfg.roughness_m / 0.22)  # 0.22: measured std of this Fbm
+    return z * np.float32(cfg.roughness_m / 0.267)  # 0.267: measured std of this Fbm
 
 
 def _lipschitz(z: np.ndarray, max_step: float) -> np.ndarray:

@@ -234,10 +234,10 @@ def _side_trails(
             m = max(20, int(length))
             kappa = rng.uniform(0.002, 0.01) * np.sin(np.arange(m) / rng.uniform(40, 120) + rng.uniform(0, 6))
             pts, _ = _integrate(route[i], th, kappa)
-            d, k = tree.query(pts)
+            d = tree.query(pts)[0]
             s_along = np.arange(1, m + 1) * STEP_M
-            ok = ((d >= clear) | (s_along < clear * 2.5)) & (np.abs(k - i) * STEP_M < 1e9)
-            ok &= (d >= np.minimum(clear, s_along * 0.5)) & _inside(pts, lo, hi)
+            # leave the route at least 1:2 and then keep `clear` from it (never cross it); stay on the map
+            ok = (d >= np.minimum(clear, s_along * 0.5)) & _inside(pts, lo, hi)
             cut = _first_bad(ok)
             if cut >= 30:
                 out.append(np.concatenate([route[i : i + 1], pts[:cut]]))
