@@ -75,7 +75,7 @@ def test_observation_contents_and_truth_only_in_info(env):
 
 
 def test_progress_reward_and_autopilot_termination():
-    e = UGVEnv(scene="smoke", autopilot=True,
+    e = UGVEnv(scene="smoke", autopilot=True, render_mode="rgb_array",
                overrides=SMALL | {"sensors.cameras_enabled": False}, max_episode_s=2.0)
     e.reset(seed=0)
     total, steps, done = 0.0, 0, False
@@ -87,7 +87,8 @@ def test_progress_reward_and_autopilot_termination():
     assert trunc and not term and steps == 19  # 2 s at 10 Hz, the first frame came from reset
     # The follower accelerates towards 5 m/s: some metres of progress, all of it counted by the reward.
     assert 1.0 < total < 10.0 and abs(total - info["progress_m"]) < 0.5
-    assert e.render() is None  # no render_mode
+    img = e.render()  # no cameras: a top-down image of the LiDAR points
+    assert img.shape == (400, 400, 3) and img.dtype == np.uint8 and (img.sum(axis=2) > 0).sum() > 200
     with pytest.raises(RuntimeError, match="reset"):
         e.step(e.action_space.sample())
     e.close()
@@ -100,6 +101,7 @@ def test_bad_arguments():
         UGVEnv(scene="smoke", overrides={"sensors.lidar.nope": 1})
 
 
+@pytest.mark.slow  # 9-12 s on an idle 2-core machine, 35 s when it is busy: too long for one test in CI
 def test_async_vector_env_with_spawn():
     fns = [functools.partial(UGVEnv, scene="smoke", overrides=SMALL) for _ in range(2)]
     venv = gymnasium.vector.AsyncVectorEnv(fns, context="spawn")
