@@ -347,3 +347,17 @@ def test_ponds_are_flat(default):
     gy, gx = np.gradient(default.height_m, default.canvas.m_per_px)
     slope = np.hypot(gx, gy)
     assert np.median(slope[water]) < 0.01 < np.median(slope[~water])
+
+
+def test_orthophoto_tiles_match_the_whole(smoke):
+    c = MapCanvas.around(smoke.route_xy_map_m[70], (240, 160), 0.2)
+    whole = render_orthophoto(smoke, c).astype(int)
+    tiled = np.concatenate(
+        [
+            render_orthophoto(smoke, c.sub_canvas(0, 0, 100, 160)),
+            render_orthophoto(smoke, c.sub_canvas(100, 0, 140, 160)),
+        ],
+        axis=1,
+    ).astype(int)
+    diff = np.abs(whole - tiled)
+    assert diff.max() <= 2 and (diff == 0).mean() > 0.999  # no seams where tiles meet

@@ -99,11 +99,21 @@ def _grade(rgb: np.ndarray) -> np.ndarray:
     return rgb.astype(np.float32) @ m.T + b
 
 
+EDGE_PAD_PX = 8  # rendered beyond the canvas and cropped, so blurs see the same neighbours in any tiling
+
+
 def render_orthophoto(world: World, canvas: MapCanvas) -> np.ndarray:
     """The satellite orthophoto of the capture season over `canvas`, (H,W,3) uint8 north-up.
 
     Ground albedo (appearance) x hillshade x crown shadows, then crowns/bushes/rocks drawn from above (lit on
-    the sun side), orthophoto colour balance and haze, and a slight resampling blur."""
+    the sun side), orthophoto colour balance and haze, and a slight resampling blur. Any tiling of a canvas
+    gives the same pixels as the whole (the blurs run on an 8 px wider canvas)."""
+    p = EDGE_PAD_PX
+    big = canvas.sub_canvas(-p, -p, canvas.width_px + 2 * p, canvas.height_px + 2 * p)
+    return np.ascontiguousarray(_render(world, big)[p:-p, p:-p])
+
+
+def _render(world: World, canvas: MapCanvas) -> np.ndarray:
     season = world.scenario.satellite.capture_season
     cls, under, tf, tex = ground_layers(world, canvas)
     rgb = _ground_rgb(cls, under, tf, tex, season)
