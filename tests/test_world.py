@@ -207,7 +207,7 @@ def test_tiling_gives_the_same_pixels(default):
     right = render_ground(default, c.sub_canvas(140, 0, 160, 200), Season.SUMMER, TimeOfDay.DAY, Modality.RGB)
     tiled = np.concatenate([left, right], axis=1).astype(int)
     diff = np.abs(whole - tiled)
-    assert (diff <= 2).mean() > 0.995 and diff.mean() < 0.2
+    assert diff.max() <= 2 and (diff == 0).mean() > 0.999  # world-fixed noise: no seams
 
 
 def test_seasons_share_geometry_and_differ_in_appearance(smoke):
