@@ -16,16 +16,21 @@ from __future__ import annotations
 import logging
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sim.scenario import Scenario, Season, TimeOfDay
+from sim.scenario import Scenario, Season, TimeOfDay, load_scenario
 from sim.world.appearance import render_ground
 from sim.world.generate import generate_world
 from sim.world.model import World
 from sim.world.orthophoto import render_orthophoto
 from simimap.geo import MapCanvas
 from simimap.types import Modality
+
+if TYPE_CHECKING:
+    from simimap.similarity.train import TrainConfig
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +41,7 @@ GROUND_CONDITIONS: tuple[tuple[Season, TimeOfDay, Modality], ...] = tuple(
 
 
 def training_seeds(n: int, start: int = 1000) -> list[int]:
-    """n world seeds away from the packaged scenes' seeds (0-99), so training never sees a test world."""
+    """n world seeds from `start` on, away from the packaged scenes' seeds (< 1000)."""
     return list(range(start, start + n))
 
 
@@ -52,8 +57,13 @@ class DatasetSpec:
     off_trail_fraction: float = 0.25  # share of patches at uniform random points of the world
     route_length_m: float = 500.0  # shorter routes than the default scene: more worlds for the same time
 
-    def describe(self) -> dict:
+    def describe(self, base: Scenario | None = None, rng_seed: int | None = None) -> dict:
+        """A TOML-able record of the dataset (with the base scene's name and the crop RNG's seed if given)."""
+        extra = {} if base is None else {"base_scene": base.name}
+        if rng_seed is not None:
+            extra["rng_seed"] = int(rng_seed)
         return {
+            **extra,
             "source": "sim.datasets.similarity_training_images (render_orthophoto + render_ground)",
             "seeds": list(self.seeds),
             "patches_per_world": self.patches_per_world,
@@ -117,3 +127,28 @@ def similarity_training_images(
 
 def default_spec(n_worlds: int = 8, seeds: Sequence[int] | None = None) -> DatasetSpec:
     return DatasetSpec(seeds=tuple(seeds) if seeds is not None else tuple(training_seeds(n_worlds)))
+
+
+def train_similarity_from_sim(
+    out_dir: Path | str,
+    seed: int = 0,
+    minutes: float | None = None,
+    n_worlds: int = 8,
+    base_scene: str = "default",
+    cfg: TrainConfig | None = None,
+) -> tuple[Path, dict]:
+    """Render the training images (`n_worlds` worlds of `base_scene` with training_seeds) and train the
+    U-Net (simimap.similarity.train.train_and_save) into out_dir. `minutes` caps the training time
+    (TrainConfig.max_minutes). Returns (weights .pt path, metrics). The shipped weights were made by this
+    function with the defaults (seed 0): see simimap/similarity/weights/unet.toml."""
+    from simimap.similarity.train import TrainConfig, train_and_save
+
+    cfg = cfg or TrainConfig()
+    if minutes is not None:
+        cfg = cfg.model_copy(update={"max_minutes": float(minutes)})
+    base = load_scenario(base_scene)
+    spec = default_spec(n_worlds)
+    images = similarity_training_images(base, spec, np.random.default_rng(seed))
+    log.info("similarity training: %d images from %d worlds", len(images), n_worlds)
+    pt, result = train_and_save(images, cfg, out_dir, seed, dataset=spec.describe(base, rng_seed=seed))
+    return pt, result.metrics

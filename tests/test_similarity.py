@@ -305,3 +305,23 @@ def test_roc_auc_known_answers():
     assert roc_auc(np.array([0.9, 0.2, 0.8, 0.1]), np.array([0, 0, 1, 1], bool)) == 0.25
     assert roc_auc(np.ones(4), np.array([0, 0, 1, 1], bool)) == 0.5
     assert np.isnan(roc_auc(np.ones(3), np.zeros(3, bool)))
+
+
+# ---------------------------------------------------------------- training images from the simulator
+
+
+def test_training_images_from_the_simulator_cover_every_condition():
+    pytest.importorskip("sim.world.appearance")
+    from sim.datasets import GROUND_CONDITIONS, DatasetSpec, iter_training_images, training_seeds
+    from sim.scenario import load_scenario
+
+    spec = DatasetSpec(seeds=(training_seeds(1)[0],), patches_per_world=2, patch_px=64, route_length_m=60.0)
+    items = list(iter_training_images(load_scenario("smoke"), spec, np.random.default_rng(0)))
+    names = [n for n, _ in items]
+    assert len(items) == 2 * (1 + len(GROUND_CONDITIONS))
+    assert names.count("satellite") == 2 and "winter-night-ir" in names
+    for name, img in items:
+        assert img.shape == (64, 64, 3) and img.dtype == np.uint8
+        if name.endswith("-ir"):
+            assert (img[..., 0] == img[..., 1]).all()  # thermal grey in 3 channels
+    assert min(training_seeds(3)) >= 1000  # never a packaged scene's seed

@@ -30,10 +30,9 @@ class BevSimilarityConfig(Config):
     feature_scale: float = Field(0.5, gt=0.05, le=1.0)  # run the U-Net on the BEV resized by this factor
     feature_every_n_frames: int = Field(1, ge=1, le=100)
     center_features: bool = True  # subtract the image's mean feature before cosine similarity
-    footprint_half_width_m: float = Field(0.6, ge=0.0, le=5.0)  # lateral extent of the driven pixels
-    min_trajectory_age_m: float = Field(
-        0.0, ge=0.0
-    )  # skip the newest metres of trajectory (not yet observed)
+    footprint_half_width_m: float = Field(1.0, ge=0.0, le=5.0)  # lateral extent of the driven pixels
+    # skip the newest metres of trajectory (that ground may not be observed yet)
+    min_trajectory_age_m: float = Field(0.0, ge=0.0)
     prototypes: PrototypeConfig = PrototypeConfig()
 
 
@@ -44,9 +43,8 @@ class SatSimilarityConfig(Config):
     weights_path: str | None = None
     patch_px: int = Field(512, ge=32, le=4096)
     spacing_m: float = Field(40.0, gt=0.0)
-    route_half_width_m: float = Field(
-        0.6, ge=0.0, le=10.0
-    )  # pixels within this of the route are road samples
+    # pixels within this distance of the route are its road samples
+    route_half_width_m: float = Field(1.0, ge=0.0, le=10.0)
     feature_scale: float = Field(1.0, gt=0.05, le=1.0)
     center_features: bool = True
     prototypes: PrototypeConfig = PrototypeConfig(vectors_per_update=256)

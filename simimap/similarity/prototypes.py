@@ -27,15 +27,16 @@ _EPS = 1e-6
 class PrototypeConfig(Config):
     """Online clustering of traversability vectors (sequential k-means with spawning and merging)."""
 
-    max_prototypes: int = Field(6, ge=1, le=64)
-    spawn_below_cos: float = Field(
-        0.85, ge=-1.0, le=1.0
-    )  # a vector this far from every prototype starts a new one
-    merge_above_cos: float = Field(0.95, ge=-1.0, le=1.0)  # two prototypes this close become one
+    max_prototypes: int = Field(8, ge=1, le=64)
+    # a vector with cosine below this to every prototype starts a new one
+    spawn_below_cos: float = Field(0.9, ge=-1.0, le=1.0)
+    merge_above_cos: float = Field(0.97, ge=-1.0, le=1.0)  # two prototypes this close become one
     max_weight: float = Field(100.0, gt=0.0)  # cap on a prototype's sample count: old road looks fade out
-    vectors_per_update: int = Field(
-        96, ge=1, le=10000
-    )  # traversability vectors used per update (evenly spaced)
+    # prototypes holding less than this share of the total weight are not used for similarity (outliers:
+    # a tree crown or shadow over the route, a BEV artefact under the trajectory)
+    min_weight_fraction: float = Field(0.0, ge=0.0, lt=1.0)
+    # traversability vectors used per update (an evenly spaced subset, no RNG)
+    vectors_per_update: int = Field(96, ge=1, le=10000)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -118,7 +119,14 @@ class OnlinePrototypes:
         """(F,H,W) features -> (H,W) float32 road similarity in [0,1] (max cosine over prototypes, clipped;
         `center` (F,) is subtracted from the features first, see road_similarity). Zero everywhere while
         there is no prototype yet."""
-        return road_similarity(features, self.vectors, center)
+        return road_similarity(features, self.active_vectors(), center)
+
+    def active_vectors(self) -> np.ndarray:
+        """(K',F) the prototypes used for similarity: those with >= min_weight_fraction of the weight."""
+        if len(self.vectors) == 0:
+            return self.vectors
+        keep = self.weights >= self.cfg.min_weight_fraction * self.weights.sum()
+        return self.vectors[keep]
 
 
 def road_similarity(

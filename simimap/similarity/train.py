@@ -34,8 +34,8 @@ log = logging.getLogger(__name__)
 
 class TrainConfig(Config):
     model: UNetConfig = UNetConfig()
-    steps: int = Field(3000, ge=1)
-    batch_size: int = Field(12, ge=1)
+    steps: int = Field(2000, ge=1)
+    batch_size: int = Field(8, ge=1)
     crop_px: int = Field(128, ge=16)  # must be a multiple of model.downsample_factor
     lr: float = Field(2e-3, gt=0.0)
     lr_final_fraction: float = Field(0.05, gt=0.0, le=1.0)  # cosine decay to lr * this
@@ -43,7 +43,7 @@ class TrainConfig(Config):
     mask_fraction: float = Field(0.3, ge=0.0, lt=1.0)  # share of blocks blanked in the input
     noise_std: float = Field(0.1, ge=0.0)  # in normalized units
     threads: int = Field(1, ge=1, le=64)
-    max_minutes: float = Field(30.0, gt=0.0)  # stop (with a warning) when exceeded
+    max_minutes: float = Field(28.0, gt=0.0)  # stop (with a warning) when exceeded
     val_crops: int = Field(24, ge=1)
     log_every: int = Field(100, ge=1)
 
