@@ -19,7 +19,7 @@ import numba
 import numpy as np
 
 from sim.scenario import Season, TimeOfDay
-from sim.world.landcover import TrailField, cover_layers, trail_field
+from sim.world.landcover import TrailField, cover_layers, tiled, trail_field
 from sim.world.model import LandCover, ObjectKind, World
 from sim.world.terrain import Fbm, _hash_unit, coarse_grid, noise_seed
 from simimap.geo import MapCanvas
@@ -189,11 +189,15 @@ def render_ground(
     winter: snow, the trail snow-covered but for tyre tracks and thawed patches. IR: thermal grey (3 equal
     channels) from per-class temperatures for the season and time of day. time_of_day changes IR only (RGB
     albedo is the same; the night lighting is the renderer's)."""
-    season, time_of_day = Season(season), TimeOfDay(time_of_day)
-    cls, under, tf, tex = ground_layers(world, canvas)
-    if Modality(modality) == Modality.IR:
-        return _ground_ir(cls, under, tf, tex, season, time_of_day)
-    return _ground_rgb(cls, under, tf, tex, season).astype(np.uint8)
+    season, time_of_day, modality = Season(season), TimeOfDay(time_of_day), Modality(modality)
+
+    def one(c: MapCanvas) -> np.ndarray:
+        cls, under, tf, tex = ground_layers(world, c)
+        if modality == Modality.IR:
+            return _ground_ir(cls, under, tf, tex, season, time_of_day)
+        return _ground_rgb(cls, under, tf, tex, season).astype(np.uint8)
+
+    return tiled(one, canvas, np.uint8, 3)
 
 
 # ----------------------------------------------------------------------------------------------------------

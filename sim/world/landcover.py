@@ -163,9 +163,25 @@ def trail_field(world: World, canvas: MapCanvas) -> TrailField:
     return TrailField(center.astype(np.float32), edge.astype(np.float32), route_center.astype(np.float32))
 
 
+TILE_PX = 2048  # large canvases are computed tile by tile (the result does not depend on the tiling)
+
+
+def tiled(fn, canvas: MapCanvas, dtype, channels: int = 0) -> np.ndarray:
+    """Evaluate fn(sub-canvas) -> (h,w[,channels]) over `canvas` in TILE_PX blocks, to bound the temporaries
+    of a large canvas (e.g. the whole satellite map at 0.2 m/px)."""
+    if canvas.width_px * canvas.height_px <= TILE_PX * TILE_PX:
+        return fn(canvas)
+    out = np.empty(canvas.shape + ((channels,) if channels else ()), dtype)
+    for r0 in range(0, canvas.height_px, TILE_PX):
+        for c0 in range(0, canvas.width_px, TILE_PX):
+            h, w = min(TILE_PX, canvas.height_px - r0), min(TILE_PX, canvas.width_px - c0)
+            out[r0 : r0 + h, c0 : c0 + w] = fn(canvas.sub_canvas(c0, r0, w, h))
+    return out
+
+
 def trail_mask(world: World, canvas: MapCanvas) -> np.ndarray:
     """(H,W) bool: pixels on a trail (any kind). The truth the road-similarity stage is scored against."""
-    return trail_field(world, canvas).edge_m <= 0.0
+    return tiled(lambda c: trail_field(world, c).edge_m <= 0.0, canvas, bool)
 
 
 def cover_layers(world: World, canvas: MapCanvas, tf: TrailField) -> tuple[np.ndarray, np.ndarray]:
@@ -184,7 +200,7 @@ def cover_layers(world: World, canvas: MapCanvas, tf: TrailField) -> tuple[np.nd
 
 def landcover_raster(world: World, canvas: MapCanvas) -> np.ndarray:
     """(H,W) uint8 LandCover over any north-up canvas in the map frame."""
-    return cover_layers(world, canvas, trail_field(world, canvas))[0]
+    return tiled(lambda c: cover_layers(world, c, trail_field(world, c))[0], canvas, np.uint8)
 
 
 def water_grid(scenario: Scenario, canvas: MapCanvas, world_canvas: MapCanvas) -> np.ndarray:
