@@ -50,6 +50,7 @@ from simimap.types import Modality
 
 log = logging.getLogger(__name__)
 
+TEXTURE_MARGIN_PX = 6  # texels around each tile's texture (covers GL filtering up to mip level ~3)
 # MuJoCo camera axes (look along -z, y up) -> OpenCV camera axes (z forward, y down): flip y and z.
 R_MJCAM_CV = np.diag([1.0, -1.0, -1.0])
 
@@ -311,21 +312,40 @@ def _route_distance(world: World, xy: np.ndarray) -> np.ndarray:
     return cKDTree(world.route_xy_map_m).query(xy, k=1)[0]
 
 
-def _tile_mesh(x0: float, y0: float, size: float, step: float, world: World) -> tuple[np.ndarray, ...]:
+def _tile_mesh(x0: float, y0: float, size: float, step: float, world: World, skirt_m: float = 0.3,
+               tex_margin: float = 0.0) -> tuple[np.ndarray, ...]:
     """Vertices (V,3), faces (F,3) and texcoords (V,2) of one terrain tile whose south-west corner is x0, y0.
 
-    Texture coordinates: u east, v = 0 at the tile's north edge (a north-up texture buffer's row 0 is v = 0).
+    Texture coordinates: u east, v = 0 at the north edge of the tile's texture (a north-up texture buffer's
+    row 0 is v = 0). The texture covers the tile plus `tex_margin` (a fraction of the texture's side) on every
+    side, so that GL's wrap-around filtering at the texture's edges (MuJoCo textures repeat) never reaches the
+    drawn tile: without it, mip-mapped tile borders show as seams.
+    A skirt (the border copied `skirt_m` down, with its own vertices so the surface normals are untouched)
+    hides the hairline cracks where a fine tile meets a coarse one (T-junctions between levels of detail).
     """
     n = int(round(size / step)) + 1
     s = np.linspace(0.0, size, n)
     X, Y = np.meshgrid(x0 + s, y0 + s)
     Z = world.height_at(np.stack([X, Y], axis=-1))
     verts = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1)
-    uv = np.stack([(X.ravel() - x0) / size, (y0 + size - Y.ravel()) / size], axis=1)
+    scale = 1.0 - 2.0 * tex_margin
+    uv = tex_margin + scale * np.stack([(X.ravel() - x0) / size, (y0 + size - Y.ravel()) / size], axis=1)
     i = np.arange(n - 1)
     r, c = np.meshgrid(i, i, indexing="ij")
     a = (r * n + c).ravel()
     faces = np.concatenate([np.stack([a, a + 1, a + n + 1], 1), np.stack([a, a + n + 1, a + n], 1)])
+    if skirt_m > 0:
+        k = np.arange(n - 1)
+        ring = np.concatenate([k, (n - 1) + k * n, (n * n - 1) - k, (n - 1 - k) * n])  # closed loop
+        v0 = len(verts)
+        top, bot = verts[ring], verts[ring] - [0.0, 0.0, skirt_m]
+        verts = np.concatenate([verts, top, bot])
+        uv = np.concatenate([uv, uv[ring], uv[ring]])
+        m = len(ring)
+        t0, t1 = v0 + np.arange(m), v0 + (np.arange(m) + 1) % m
+        b0, b1 = t0 + m, t1 + m
+        quads = [np.stack([t0, b0, b1], 1), np.stack([t0, b1, t1], 1)]
+        faces = np.concatenate([faces, *quads, *(q[:, ::-1] for q in quads)])  # both sides
     return verts, faces, uv
 
 
@@ -434,25 +454,29 @@ def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: Scene
     need = _route_distance(world, centers) <= cfg.corridor_m + S / np.sqrt(2)
     sw, centers = sw[need], centers[need]
     tpx = int(round(S / cfg.texture_m_per_px))
+    mpx = TEXTURE_MARGIN_PX
+    tex_px = tpx + 2 * mpx  # each tile's texture: the tile plus a margin (see _tile_mesh)
     blk_tiles = max(1, int(round(cfg.texture_block_m / S)))
     blocks: dict[tuple[int, int], list[int]] = {}
     for i, corner in enumerate(sw):
         key = (int(np.floor(corner[0] / S / blk_tiles)), int(np.floor(corner[1] / S / blk_tiles)))
         blocks.setdefault(key, []).append(i)
-    tile_tex_rgb = np.zeros((len(sw), tpx, tpx, 3), np.uint8)
-    tile_tex_ir = np.zeros((len(sw), tpx, tpx), np.uint8)
+    tile_tex_rgb = np.zeros((len(sw), tex_px, tex_px, 3), np.uint8)
+    tile_tex_ir = np.zeros((len(sw), tex_px, tex_px), np.uint8)
     for (bx, by), members in blocks.items():
         bw = blk_tiles * S
-        bcanvas = MapCanvas(bx * bw, (by + 1) * bw, cfg.texture_m_per_px, blk_tiles * tpx, blk_tiles * tpx)
+        mm = mpx * cfg.texture_m_per_px
+        bcanvas = MapCanvas(bx * bw - mm, (by + 1) * bw + mm, cfg.texture_m_per_px, blk_tiles * tpx + 2 * mpx,
+                            blk_tiles * tpx + 2 * mpx)
         rgb = render_ground(world, bcanvas, season, time_of_day, Modality.RGB)
         ir = render_ground(world, bcanvas, season, time_of_day, Modality.IR).mean(axis=2)
         for i in members:
-            col0 = int(round((sw[i, 0] - bcanvas.x_min_m) / cfg.texture_m_per_px))
-            row0 = int(round((bcanvas.y_max_m - (sw[i, 1] + S)) / cfg.texture_m_per_px))
-            tile_tex_rgb[i] = rgb[row0 : row0 + tpx, col0 : col0 + tpx]
-            tile_tex_ir[i] = np.rint(ir[row0 : row0 + tpx, col0 : col0 + tpx])
+            col0 = int(round((sw[i, 0] - bcanvas.x_min_m) / cfg.texture_m_per_px)) - mpx
+            row0 = int(round((bcanvas.y_max_m - (sw[i, 1] + S)) / cfg.texture_m_per_px)) - mpx
+            tile_tex_rgb[i] = rgb[row0 : row0 + tex_px, col0 : col0 + tex_px]
+            tile_tex_ir[i] = np.rint(ir[row0 : row0 + tex_px, col0 : col0 + tex_px])
     K = int(cfg.texture_slots)
-    blank = np.full((tpx, tpx, 3), 128, np.uint8)
+    blank = np.full((tex_px, tex_px, 3), 128, np.uint8)
     for k in range(K):
         for mod in (Modality.RGB, Modality.IR):
             name = f"slot_{k}_{mod.value}"
@@ -463,7 +487,8 @@ def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: Scene
     for i, corner in enumerate(sw):
         c3 = None
         for suffix, step in (("", cfg.tile_vertex_m), ("_far", cfg.tile_far_vertex_m)):
-            verts, faces, uv = _tile_mesh(float(corner[0]), float(corner[1]), S, step, world)
+            verts, faces, uv = _tile_mesh(float(corner[0]), float(corner[1]), S, step, world,
+                                          tex_margin=mpx / tex_px)
             name = f"{C.TILE_PREFIX}{i}{suffix}"
             mesh = spec.add_mesh(name=name)
             # vertices relative to the tile centre (float32 precision), the geom carries the offset
