@@ -87,11 +87,11 @@ def _warp(src: np.ndarray, A: np.ndarray, out_w: int, out_h: int) -> np.ndarray:
     block = src[r0:r1, c0:c1]
     A2 = A.copy()
     A2[:, 2] -= (c0, r0)
-    planes = [block] if ch <= 4 else [block[..., i] for i in range(ch)]
+    planes = [block] if ch <= 4 else [np.ascontiguousarray(block[..., i]) for i in range(ch)]
     outs = []
     for p in planes:
         o = cv2.warpAffine(
-            np.ascontiguousarray(p),
+            p,  # a row-strided view is fine for OpenCV: no copy of the source block
             A2,
             (out_w, out_h),
             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,

@@ -145,3 +145,20 @@ def test_bad_inputs(sim_map):
         ncc_fast(sim_map, bev, np.ones((11, 11), bool), np.zeros((4, 2)), M)
     # nothing observed: NCC 0, not NaN
     assert ncc_fast(sim_map, bev, np.zeros((11, 11), bool), np.zeros(3), M)[0] == 0.0
+
+
+def test_more_than_four_channels(sim_map):
+    """Feature-like images (C > 4, beyond one OpenCV warp) are warped per channel and summed the same way."""
+    rng = np.random.default_rng(6)
+    five = GeoRaster(
+        np.stack([sim_map.pixels * (1 + 0.1 * k) for k in range(5)], axis=2), sim_map.canvas, None
+    )
+    true = np.array([2.0, 1.0, 0.2])
+    bev = warp_patch(five, true, (41, 41), M)
+    obs = rng.random((41, 41)) > 0.3
+    poses = true + np.column_stack([rng.normal(0, 1.0, (8, 2)), np.zeros(8)])
+    np.testing.assert_allclose(
+        ncc_fast(five, bev, obs, poses, M),
+        ncc_reference(five, bev, obs, snap_poses(poses, 0.2, M), M),
+        atol=1e-6,
+    )
