@@ -13,7 +13,8 @@ Accuracy (`--seeds` synthetic drives of `--frames` frames along a curvy route th
 odometry with a 3 % scale error and a yaw-rate bias, start 3-5 m and ~1 deg off): SimiMapPose with the
 particle-filter presets "paper" and "sharp", with and without path matching, and odometry alone.
 The BEV road similarity is a colour projection (the synthetic map's colours are a known mix of "trail" and
-"grass"), so this isolates the filter from the U-Net.
+"grass"), so this isolates the filter from the U-Net. ms_per_frame there is the whole method step (similarity
+projection + filter + path matching), measured under whatever else runs on the machine.
 
     python benchmarks/bench_localization.py [--threads 2] [--frames 150] [--seeds 3] [--out DIR]
 """
@@ -215,6 +216,7 @@ def accuracy(args, np) -> dict:
         "paper + path matching": MethodConfig(pf_preset="paper"),
         "sharp": MethodConfig(pf_preset="sharp", path_matching=PathMatchingConfig(enabled=False)),
         "sharp + path matching": MethodConfig(pf_preset="sharp"),
+        "adaptive": MethodConfig(pf_preset="adaptive", path_matching=PathMatchingConfig(enabled=False)),
     }
     keys = (
         "ate_m",
@@ -224,6 +226,8 @@ def accuracy(args, np) -> dict:
         "yaw_abs_mean_deg",
         "p95_error_m",
         "within_1m",
+        "particles",
+        "ms_per_frame",
     )
     res: dict[str, list[dict]] = {k: [] for k in variants}
     for seed in range(args.seeds):
@@ -238,8 +242,15 @@ def accuracy(args, np) -> dict:
                     prior, cfg.model_copy(update={"seed": seed}), bev_similarity=_ColourSimilarity(np)
                 )
             method.reset(start, 0.0)
-            est = np.array([method.step(f, o, b).pose.as_array() for f, o, b, _ in seq])
-            res[name].append(localization_metrics(t, est, gt))
+            t0 = time.perf_counter()
+            est, counts = [], []
+            for f, o, b, _ in seq:
+                est.append(method.step(f, o, b).pose.as_array())
+                counts.append(len(method.pf.state.weights) if cfg is not None else 0)
+            ms = (time.perf_counter() - t0) / len(seq) * 1000.0
+            r = localization_metrics(t, np.array(est), gt)
+            r.update(ms_per_frame=ms, particles=float(np.mean(counts)))
+            res[name].append(r)
     print(
         f"\n## Filter accuracy on synthetic drives ({args.seeds} seeds x {args.frames} frames, "
         f"{args.bev_px} px BEV, start 3-5 m / 1 deg off; mean over seeds)\n"

@@ -68,9 +68,8 @@ class MethodConfig(Config):
     """Configuration of the matching-based methods (shared by SimiMapPose and ColorMapPose)."""
 
     seed: int = Field(0, ge=0)  # the particle filter's Generator
-    pf_preset: Literal["paper", "sharp"] = (
-        "paper"  # a named ParticleFilterConfig (particle_filter.PF_CONFIGS)
-    )
+    # a named ParticleFilterConfig (particle_filter.PF_CONFIGS)
+    pf_preset: Literal["paper", "sharp", "adaptive"] = "paper"
     pf: ParticleFilterConfig | None = None  # explicit filter parameters (overrides pf_preset)
     ncc: NccConfig = NccConfig()
     path_matching: PathMatchingConfig = PathMatchingConfig()

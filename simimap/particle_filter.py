@@ -56,6 +56,13 @@ class ParticleFilterConfig(Config):
     resampling: Resampling = Resampling.MULTINOMIAL
     roughen_m: float = Field(0.0, ge=0.0)  # Gaussian jitter added to resampled particles (0 = off)
     roughen_yaw_deg: float = Field(0.0, ge=0.0)
+    # adaptive particle count (KLD-sampling at each resampling; off in "paper")
+    adaptive_count: bool = False
+    n_min: int = Field(30, ge=1)
+    n_max: int = Field(300, ge=1)
+    kld_epsilon: float = Field(0.1, gt=0.0)
+    kld_bin_m: float = Field(1.0, gt=0.0)
+    kld_bin_deg: float = Field(1.0, gt=0.0)
     # health from the covariance: DEGRADED above this 1-sigma position spread, LOST above the next one
     degraded_std_m: float = Field(3.0, gt=0.0)
     lost_std_m: float = Field(8.0, gt=0.0)
@@ -69,6 +76,14 @@ PF_CONFIGS: dict[str, ParticleFilterConfig] = {
         resampling=Resampling.SYSTEMATIC,
         roughen_m=0.05,
         roughen_yaw_deg=0.05,
+    ),
+    "adaptive": ParticleFilterConfig(
+        likelihood=Likelihood.EXP,
+        likelihood_k=30.0,
+        resampling=Resampling.SYSTEMATIC,
+        roughen_m=0.05,
+        roughen_yaw_deg=0.05,
+        adaptive_count=True,
     ),
 }
 
@@ -145,16 +160,37 @@ def effective_sample_size(weights: np.ndarray) -> float:
     return float(1.0 / np.sum(np.square(weights)))
 
 
-def resample_indices(weights: np.ndarray, method: Resampling, rng: np.random.Generator) -> np.ndarray:
-    """(N,) indices drawn in proportion to the weights: multinomial, or systematic (one uniform offset)."""
+def resample_indices(
+    weights: np.ndarray, method: Resampling, rng: np.random.Generator, n_out: int | None = None
+) -> np.ndarray:
+    """(n_out,) indices (default: as many as weights) drawn in proportion to the weights: multinomial, or
+    systematic (one uniform offset, n_out evenly spaced pointers)."""
     n = len(weights)
+    m = n if n_out is None else int(n_out)
     cdf = np.cumsum(weights)
     cdf[-1] = 1.0
     if method is Resampling.MULTINOMIAL:
-        u = rng.random(n)
+        u = rng.random(m)
     else:
-        u = (rng.random() + np.arange(n)) / n
+        u = (rng.random() + np.arange(m)) / m
     return np.minimum(np.searchsorted(cdf, u, side="right"), n - 1)
+
+
+def kld_particle_count(particles: np.ndarray, cfg: ParticleFilterConfig) -> int:
+    """KLD-sampling bound (Fox 2003): particles needed so that, with probability 0.99 (z = 2.326), the K-L
+    divergence between the sample-based and the true posterior stays below cfg.kld_epsilon, given the k
+    histogram bins (cfg.kld_bin_m x cfg.kld_bin_m x cfg.kld_bin_deg) that `particles` (N,3) occupy.
+    Clipped to [cfg.n_min, cfg.n_max]."""
+    b = np.floor(
+        np.column_stack([particles[:, :2] / cfg.kld_bin_m, particles[:, 2] / np.deg2rad(cfg.kld_bin_deg)])
+    ).astype(np.int64)
+    k = len(np.unique(b, axis=0))
+    if k <= 1:
+        return cfg.n_min
+    z = 2.326
+    a = 2.0 / (9.0 * (k - 1))
+    n = (k - 1) / (2.0 * cfg.kld_epsilon) * (1.0 - a + np.sqrt(a) * z) ** 3
+    return int(np.clip(np.ceil(n), cfg.n_min, cfg.n_max))
 
 
 def resample(
@@ -162,13 +198,19 @@ def resample(
 ) -> tuple[ParticleSet, bool]:
     """Resample when N_eff < cfg.resample_threshold * N (eq. 6); afterwards the weights are uniform.
 
-    Optional roughening (cfg.roughen_*) jitters the copies so that duplicates do not collapse the set.
+    Optional roughening (cfg.roughen_*) jitters the copies so that duplicates do not collapse the set. With
+    cfg.adaptive_count the new set's size follows the KLD bound of the resampled set (`kld_particle_count`).
     Returns (new set, whether it resampled).
     """
     n = len(ps.weights)
     if effective_sample_size(ps.weights) >= cfg.resample_threshold * n:
         return ps, False
     idx = resample_indices(ps.weights, cfg.resampling, rng)
+    if cfg.adaptive_count:
+        n_new = kld_particle_count(ps.particles[idx], cfg)
+        if n_new != n:
+            idx = resample_indices(ps.weights, cfg.resampling, rng, n_new)
+            n = n_new
     p = ps.particles[idx].copy()
     if cfg.roughen_m > 0:
         p[:, :2] += rng.normal(0.0, cfg.roughen_m, (n, 2))

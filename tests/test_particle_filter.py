@@ -19,6 +19,7 @@ from simimap.particle_filter import (
     estimate,
     health_from_cov,
     init_particles,
+    kld_particle_count,
     predict,
     resample,
     resample_indices,
@@ -95,6 +96,27 @@ def test_resampling_threshold_and_proportions(method):
             assert np.all(np.abs(c - 4 * w) < 1.0 + 1e-9)
 
 
+def test_kld_count_follows_the_spread():
+    cfg = PF_CONFIGS["adaptive"]
+    rng = np.random.default_rng(0)
+    tight = np.column_stack([rng.normal(0.3, 0.05, (200, 2)), rng.normal(0.002, 1e-4, 200)])
+    wide = np.column_stack([rng.uniform(-5, 5, (200, 2)), rng.uniform(-0.02, 0.02, 200)])
+    assert kld_particle_count(tight, cfg) == cfg.n_min  # one bin
+    assert kld_particle_count(wide, cfg) == cfg.n_max  # ~100 bins -> clipped
+    two = np.array([[0.5, 0.5, 0.0], [1.5, 0.5, 0.0]])  # k = 2 bins: (k-1)/(2 eps) (1 - a + sqrt(a) z)^3
+    a = 2.0 / 9.0
+    assert kld_particle_count(two, cfg.model_copy(update={"n_min": 1})) == int(
+        np.ceil(1 / 0.2 * (1 - a + np.sqrt(a) * 2.326) ** 3)
+    )
+    # resampling a converged set shrinks it, a spread one grows it
+    ps = ParticleSet(tight[:100], np.r_[0.9, np.full(99, 0.1 / 99)])
+    out, did = resample(ps, cfg, rng)
+    assert did and len(out.particles) == cfg.n_min and out.weights.sum() == pytest.approx(1.0)
+    ps = ParticleSet(wide[:100], np.r_[0.5, np.full(99, 0.5 / 99)])
+    out, _ = resample(ps, cfg, rng)
+    assert len(out.particles) > 100
+
+
 def test_estimate_weighted_circular_mean_and_cov():
     p = np.array([[0.0, 0.0, np.pi - 0.1], [2.0, 0.0, -np.pi + 0.1]])
     pose, cov = estimate(ParticleSet(p, np.array([0.5, 0.5])))
@@ -129,7 +151,7 @@ def _track(cfg_name: str, frames: int, seed: int, size_px: int = 251) -> np.ndar
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
-@pytest.mark.parametrize(("cfg_name", "bound_m"), [("paper", 1.0), ("sharp", 0.3)])
+@pytest.mark.parametrize(("cfg_name", "bound_m"), [("paper", 1.0), ("sharp", 0.3), ("adaptive", 0.3)])
 def test_converges_from_5m_offset_and_tracks(cfg_name, bound_m, seed):
     """Starting 5 m off (on the rim of the 5 m init disc), the filter converges and then tracks a curve driven
     with a 2 % odometry scale error (dead reckoning alone would stay 5 m off and drift 0.6 m more).
