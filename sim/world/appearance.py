@@ -122,11 +122,24 @@ def _textures(world: World, canvas: MapCanvas) -> tuple[np.ndarray, np.ndarray, 
     return fine * np.float32(2.2), mid * np.float32(2.5), mix * np.float32(2.5)
 
 
-def _ground_rgb(cls: np.ndarray, under: np.ndarray, tf: TrailField, tex, season: Season) -> np.ndarray:
-    """(H,W,3) float32 albedo 0-255."""
+def _ground_rgb(
+    cls: np.ndarray,
+    under: np.ndarray,
+    tf: TrailField,
+    tex,
+    season: Season,
+    colour_matrix: np.ndarray | None = None,
+) -> np.ndarray:
+    """(H,W,3) float32 albedo 0-255. colour_matrix (3,3): a linear colour transform applied to every palette
+    colour (the orthophoto's grading; exact because the texture only scales and blends colours)."""
     fine, mid, mix = tex
-    pal = np.array(_RGB[season], np.float32)
-    alt = np.array(_RGB_ALT[season], np.float32)
+    cm = np.eye(3, dtype=np.float32) if colour_matrix is None else np.asarray(colour_matrix, np.float32)
+
+    def graded(c) -> np.ndarray:
+        return np.asarray(c, np.float32) @ cm.T
+
+    pal = graded(_RGB[season])
+    alt = graded(_RGB_ALT[season])
     fine_amp = _FINE_WINTER if season == Season.WINTER else _FINE
     rgb = _shade_kernel(under, fine, mid, mix, pal, alt, fine_amp, _MID)
     on = np.flatnonzero(cls.ravel() == LandCover.TRAIL)
@@ -142,10 +155,10 @@ def _ground_rgb(cls: np.ndarray, under: np.ndarray, tf: TrailField, tex, season:
             # snow on the trail; tyre tracks through it down to dirty compacted snow and mud; thawed patches
             thaw = _smoothstep((md + 0.4 * f - 0.9) * 2.0)
             rut = np.maximum(rut * 0.95, thaw * 0.6)
-        rut_c = np.array(_RUT_RGB[season], np.float32) * (1.0 + 0.12 * f + 0.1 * md)[:, None]
+        rut_c = graded(_RUT_RGB[season]) * (1.0 + 0.12 * f + 0.1 * md)[:, None]
         tr += (rut_c - tr) * rut[:, None]
         strip = (1.0 - _smoothstep(d / 0.35 + 0.3 * f - 0.2)) * _smoothstep(0.4 + mx)
-        tr += (np.array(_STRIP_RGB[season], np.float32) - tr) * (0.6 * strip)[:, None]
+        tr += (graded(_STRIP_RGB[season]) - tr) * (0.6 * strip)[:, None]
         # soft edge: the outer 0.3 m of the trail blends into the cover beside it
         a = _smoothstep(-edge / 0.3 + 0.2 * f)[:, None]
         flat = rgb.reshape(-1, 3)

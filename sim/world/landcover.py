@@ -132,7 +132,7 @@ def _centreline_distance(trails: Sequence[Trail], canvas: MapCanvas, pad_px: int
             drawn = True
     if not drawn:
         return np.full((h, w), 1e4, np.float32)
-    d = cv2.distanceTransform(big, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    d = cv2.distanceTransform(big, cv2.DIST_L2, cv2.DIST_MASK_5)  # within ~2 % of exact, 3x faster
     return d[pad_px : pad_px + h, pad_px : pad_px + w] * np.float32(canvas.m_per_px)
 
 

@@ -68,7 +68,8 @@ def _hillshade(world: World, canvas: MapCanvas) -> np.ndarray:
         cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_REPLICATE,
     )
-    return np.clip(1.0 + HILLSHADE_GAIN * (out - 1.0), 0.4, 1.3)
+    out = np.float32(1.0 - HILLSHADE_GAIN) + np.float32(HILLSHADE_GAIN) * out
+    return np.clip(out, np.float32(0.4), np.float32(1.3), out=out)
 
 
 def _objects_in(world: World, canvas: MapCanvas, pad_m: float) -> np.ndarray:
@@ -116,7 +117,8 @@ def render_orthophoto(world: World, canvas: MapCanvas) -> np.ndarray:
 def _render(world: World, canvas: MapCanvas) -> np.ndarray:
     season = world.scenario.satellite.capture_season
     cls, under, tf, tex = ground_layers(world, canvas)
-    rgb = _ground_rgb(cls, under, tf, tex, season)
+    grade_m, grade_b = _grade_matrix()
+    rgb = _ground_rgb(cls, under, tf, tex, season, grade_m)  # graded palette: no per-pixel colour transform
     light = _hillshade(world, canvas)
     ob = world.objects
     idx = _objects_in(world, canvas, 26.0)  # a 20 m tree's shadow reaches 17 m (+ its crown)
@@ -162,7 +164,8 @@ def _render(world: World, canvas: MapCanvas) -> np.ndarray:
         sh = cv2.GaussianBlur(shadow, (0, 0), 1.2)
         light *= np.float32(1.0) - np.float32(SHADOW_STRENGTH / 255.0) * sh
     rgb *= light[..., None]
-    img = np.clip(_grade(rgb), 0, 255).astype(np.uint8)
+    rgb += grade_b  # the haze offset of the grading (positive: the result stays >= 0)
+    img = cv2.convertScaleAbs(rgb)  # saturating, rounding float -> uint8
     if len(order):
         near = _objects_in(world, canvas, 5.0)  # crowns reach at most 4 m from the stem
         _draw_crowns(world, canvas, img, order[np.isin(order, near)], season)

@@ -158,12 +158,18 @@ def coarse_grid(
     map_y = np.broadcast_to(my[:, None], (len(ys_m), len(xs_m)))
     map_x, map_y = cv2.convertMaps(np.ascontiguousarray(map_x), np.ascontiguousarray(map_y), cv2.CV_16SC2)
 
-    def one(a: np.ndarray) -> np.ndarray:
+    def remap(a: np.ndarray) -> np.ndarray:
         return cv2.remap(a, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
     if f.ndim == 2:
-        return one(f)
-    return [one(np.ascontiguousarray(c)) for c in f]  # a list: stacking would copy (C,H,W) again
+        return remap(f)
+    # up to 4 fields per remap call (cv2 interpolates the channels together); the fields come back as views
+    out: list[np.ndarray] = []
+    for k in range(0, len(f), 4):
+        chunk = np.ascontiguousarray(np.moveaxis(f[k : k + 4], 0, -1))
+        r = remap(chunk)
+        out += [r] if r.ndim == 2 else [r[..., i] for i in range(r.shape[-1])]
+    return out
 
 
 # ----------------------------------------------------------------------------------------------------------
