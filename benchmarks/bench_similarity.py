@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -94,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--locations", type=int, default=6)
     ap.add_argument("--corridor-m", type=float, default=40.0)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--schedule-frames", type=int, default=12, help="frames of the schedule (cost) drive")
     ap.add_argument("--weights", default=None, help="weights .pt (default: the shipped ones)")
     ap.add_argument(
         "--bev-scale", type=float, default=None, help="override BevSimilarityConfig.feature_scale"
@@ -126,9 +128,9 @@ def main(argv: list[str] | None = None) -> int:
     sat = satellite_map(world)
     t_render = time.perf_counter() - t0
     sat_cfg = SatSimilarityConfig(weights_path=args.weights)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sat_sim = GeoRaster(compute_satellite_similarity(sat, route, sat_cfg, extractor), sat.canvas, sat.geo)
-    t_sat = time.perf_counter() - t0
+    t_sat, cpu_sat = time.perf_counter() - t0, time.process_time() - c0
     sat_truth = trail_mask(world, sat.canvas)
     corridor = _corridor(sat.canvas, route, args.corridor_m)
     route_px_sat = polyline_pixels(sat.canvas.map_to_px(route), 0.6 / sat.canvas.m_per_px)
@@ -141,6 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         "render_s": t_render,
         "similarity_s": t_sat,
         "similarity_s_per_km": t_sat / route_len_km,
+        "similarity_cpu_s": cpu_sat,
     }
     results["satellite"]["rgb_own_road_auc"] = results["satellite"]["rgb_sat_road_auc"]
     log.info("satellite: %s", results["satellite"])
@@ -195,6 +198,8 @@ def main(argv: list[str] | None = None) -> int:
             "rgb_own_road_auc": float(np.mean(d["rgb_own"])),
         }
     results["bev_ms_per_frame"] = float(np.median(bev_ms))
+    results["load_average"] = os.getloadavg()[0]
+    results["schedules"] = _schedules(world, route, cum, bev_cfg, extractor, disk, args.schedule_frames)
     results["bev_cfg"] = bev_cfg.model_dump(mode="json")
     results["sat_cfg"] = sat_cfg.model_dump(mode="json")
     table = _table(results)
@@ -202,6 +207,51 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / "similarity_auc.json").write_text(json.dumps(results, indent=2), encoding="utf-8")
     print(table)
     return 0
+
+
+def _schedules(world, route, cum, bev_cfg, extractor, disk, n_frames: int) -> list[dict]:
+    """Cost and accuracy of BEV similarity schedules on a drive: n_frames summer BEVs 0.5 m apart (5 m/s at
+    10 Hz), each schedule fed the same frames; ms/frame amortized over the drive, mean AUC over its frames."""
+    from simimap.similarity.bev_similarity import BevSimilarity
+
+    s_start = float(cum[-1]) / 2
+    frames = []
+    for k in range(n_frames):
+        s_m = s_start + 0.5 * k
+        i = int(np.searchsorted(cum, s_m))
+        # the vehicle's pose between route points (interpolated), heading along the route
+        a, b = route[max(i - 1, 0)], route[i]
+        t = (s_m - cum[max(i - 1, 0)]) / max(cum[i] - cum[max(i - 1, 0)], 1e-9)
+        centre = a + t * (b - a)
+        canvas = MapCanvas.around(centre, 500, 0.2)
+        img = render_ground(world, canvas, Season.SUMMER, TimeOfDay.DAY, Modality.RGB)
+        img = np.where(disk[..., None], img, 0).astype(np.uint8)
+        past = np.vstack([route[(cum >= s_m - 100.0) & (cum < s_m)], centre[None]])
+        bev = BevImage(0.1 * k, img, disk, Pose2(float(centre[0]), float(centre[1]), np.pi / 2), 0.2)
+        frames.append((bev, past, trail_mask(world, canvas)))
+    out = []
+    for scale, every in ((0.5, 1), (0.5, 2), (0.5, 3), (1.0, 1), (1.0, 3)):
+        cfg = bev_cfg.model_copy(update={"feature_scale": scale, "feature_every_n_frames": every})
+        bs = BevSimilarity(cfg, extractor)
+        bs.update(*frames[0][:2])  # warm-up (first frame always runs the network)
+        bs.reset()
+        t0, c0 = time.perf_counter(), time.process_time()
+        sims = [bs.update(bev, past) for bev, past, _ in frames]
+        ms = 1000 * (time.perf_counter() - t0) / len(frames)
+        cpu_ms = 1000 * (time.process_time() - c0) / len(frames)
+        aucs = [roc_auc(sim, truth, disk) for sim, (_, _, truth) in zip(sims, frames, strict=True)]
+        out.append(
+            {
+                "feature_scale": scale,
+                "every_n_frames": every,
+                "ms_per_frame": ms,
+                "cpu_ms_per_frame": cpu_ms,
+                "auc_mean": float(np.mean(aucs)),
+                "auc_min": float(np.min(aucs)),
+            }
+        )
+        log.info("schedule %s", out[-1])
+    return out
 
 
 def _window(big: MapCanvas, small: MapCanvas) -> tuple[slice, slice]:
@@ -230,11 +280,25 @@ def _table(r: dict) -> str:
     lines += [
         "",
         f"Satellite similarity map: {s['map_px'][1]}x{s['map_px'][0]} px, route {s['route_km']:.2f} km, "
-        f"{s['similarity_s']:.1f} s ({s['similarity_s_per_km']:.1f} s/km) on {r['threads']} threads. "
+        f"{s['similarity_s']:.1f} s wall ({s['similarity_s_per_km']:.1f} s/km; "
+        f"{s['similarity_cpu_s']:.1f} s CPU) "
+        f"on {r['threads']} threads, load average {r['load_average']:.1f}. "
         f"BEV similarity (500x500, feature_scale {r['bev_cfg']['feature_scale']}, network every frame): "
         f"{r['bev_ms_per_frame']:.0f} ms/frame (median).",
         "",
+        "BEV similarity schedules on a summer drive (frames 0.5 m apart; features every n-th frame, the last",
+        "similarity image warped to the current pose in between):",
+        "",
+        "| feature scale | network every n frames | wall ms/frame (amortized) | CPU ms/frame "
+        "| AUC mean | AUC min |",
+        "|---|---|---|---|---|---|",
     ]
+    for d in r["schedules"]:
+        lines.append(
+            f"| {d['feature_scale']} | {d['every_n_frames']} | {d['ms_per_frame']:.0f} | "
+            f"{d['cpu_ms_per_frame']:.0f} | {d['auc_mean']:.3f} | {d['auc_min']:.3f} |"
+        )
+    lines.append("")
     return "\n".join(lines)
 
 

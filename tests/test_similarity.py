@@ -149,6 +149,24 @@ def test_road_similarity_is_max_cosine_clipped():
     assert road_similarity(feats, np.zeros((0, 3))).sum() == 0
 
 
+def test_feature_normalization_known_answers():
+    from simimap.similarity.prototypes import normalize_features
+
+    rng = np.random.default_rng(8)
+    f = (rng.standard_normal((4, 10, 12)) * np.array([1, 5, 0.1, 2])[:, None, None] + 3).astype(np.float32)
+    valid = np.ones((10, 12), bool)
+    valid[:, :3] = False
+    f[:, ~valid] = 1000.0  # unobserved pixels must not enter the statistics
+    z = normalize_features(f, valid, "standardize")
+    np.testing.assert_allclose(z[:, valid].mean(axis=1), 0, atol=1e-4)
+    np.testing.assert_allclose(z[:, valid].std(axis=1), 1, atol=0.02)
+    c = normalize_features(f, valid, "center")
+    np.testing.assert_allclose(c[:, valid].std(axis=1), f[:, valid].std(axis=1), rtol=1e-4)
+    assert normalize_features(f, valid, "none") is f
+    with pytest.raises(ValueError, match="standardize"):
+        normalize_features(f, valid, "whiten")
+
+
 def test_polyline_pixels_and_sampling():
     px = polyline_pixels(np.array([[0.0, 0.0], [10.0, 0.0]]), half_width_px=1.0)
     assert px[:, 0].min() == 0 and px[:, 0].max() == 10

@@ -21,7 +21,12 @@ import numpy as np
 
 from simimap.similarity.config import BevSimilarityConfig
 from simimap.similarity.features import FeatureExtractor, resize_mask
-from simimap.similarity.prototypes import OnlinePrototypes, feature_mean, polyline_pixels, sample_features
+from simimap.similarity.prototypes import (
+    OnlinePrototypes,
+    normalize_features,
+    polyline_pixels,
+    sample_features,
+)
 from simimap.types import BevImage, Pose2
 
 log = logging.getLogger(__name__)
@@ -111,17 +116,17 @@ class BevSimilarity:
         feats = self.extractor.features(bev.pixels, bev.observed, scale=self.cfg.feature_scale)  # (F,h',w')
         fh, fw = feats.shape[1:]
         valid = resize_mask(bev.observed, (fh, fw))
-        center = feature_mean(feats, valid) if self.cfg.center_features else None
+        feats = normalize_features(feats, valid, self.cfg.feature_norm)
         px = trajectory_pixels(
             bev, trajectory_odom_xy, self.cfg.footprint_half_width_m, self.cfg.min_trajectory_age_m
         )
         px_s = (px + 0.5) * np.array([fw / w, fh / h]) - 0.5  # full-res pixel centres -> reduced-res ones
         samples = sample_features(feats, px_s, valid)
         if len(samples):
-            self.prototypes.update(samples if center is None else samples - center)
+            self.prototypes.update(samples)
         else:
             log.debug("BEV at t=%.2f s: no observed trajectory pixels, prototypes unchanged", bev.t_s)
-        sim = self.prototypes.similarity(feats, center)
+        sim = self.prototypes.similarity(feats)
         if (fh, fw) != (h, w):
             sim = cv2.resize(sim, (w, h), interpolation=cv2.INTER_LINEAR)
         return sim.astype(np.float32)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pydantic import Field
 
 from simimap.config import Config
-from simimap.similarity.prototypes import PrototypeConfig
+from simimap.similarity.prototypes import FeatureNorm, PrototypeConfig
 
 
 class UNetConfig(Config):
@@ -29,7 +29,9 @@ class BevSimilarityConfig(Config):
     weights_path: str | None = None  # None: the shipped weights
     feature_scale: float = Field(0.5, gt=0.05, le=1.0)  # run the U-Net on the BEV resized by this factor
     feature_every_n_frames: int = Field(1, ge=1, le=100)
-    center_features: bool = True  # subtract the image's mean feature before cosine similarity
+    feature_norm: FeatureNorm = (
+        "standardize"  # per-image feature normalization (prototypes.normalize_features)
+    )
     footprint_half_width_m: float = Field(1.0, ge=0.0, le=5.0)  # lateral extent of the driven pixels
     # skip the newest metres of trajectory (that ground may not be observed yet)
     min_trajectory_age_m: float = Field(0.0, ge=0.0)
@@ -46,5 +48,5 @@ class SatSimilarityConfig(Config):
     # pixels within this distance of the route are its road samples
     route_half_width_m: float = Field(1.0, ge=0.0, le=10.0)
     feature_scale: float = Field(1.0, gt=0.05, le=1.0)
-    center_features: bool = True
+    feature_norm: FeatureNorm = "standardize"
     prototypes: PrototypeConfig = PrototypeConfig(vectors_per_update=256)

@@ -13,6 +13,7 @@ Pure numpy (no torch): features come in as arrays from `features.py`.
 from __future__ import annotations
 
 import logging
+from typing import Literal
 
 import numpy as np
 from pydantic import Field
@@ -115,11 +116,10 @@ class OnlinePrototypes:
             means, weights = self._merge_closest(means, weights)
         return means, weights
 
-    def similarity(self, features: np.ndarray, center: np.ndarray | None = None) -> np.ndarray:
-        """(F,H,W) features -> (H,W) float32 road similarity in [0,1] (max cosine over prototypes, clipped;
-        `center` (F,) is subtracted from the features first, see road_similarity). Zero everywhere while
-        there is no prototype yet."""
-        return road_similarity(features, self.active_vectors(), center)
+    def similarity(self, features: np.ndarray) -> np.ndarray:
+        """(F,H,W) features -> (H,W) float32 road similarity in [0,1] (max cosine over prototypes, clipped).
+        Zero everywhere while there is no prototype yet."""
+        return road_similarity(features, self.active_vectors())
 
     def active_vectors(self) -> np.ndarray:
         """(K',F) the prototypes used for similarity: those with >= min_weight_fraction of the weight."""
@@ -129,38 +129,42 @@ class OnlinePrototypes:
         return self.vectors[keep]
 
 
-def road_similarity(
-    features: np.ndarray, prototypes: np.ndarray, center: np.ndarray | None = None
-) -> np.ndarray:
-    """(F,H,W) features, (K,F) prototypes -> (H,W) float32 max_k cos(f(u) - c, p_k), clipped to [0,1].
-
-    center: (F,) vector subtracted from every feature first (None: none). It is applied algebraically,
-    <f-c, p> = <f,p> - <c,p> and |f-c|^2 = |f|^2 - 2<f,c> + |c|^2, so no centred copy of the map is made.
-    """
+def road_similarity(features: np.ndarray, prototypes: np.ndarray) -> np.ndarray:
+    """(F,H,W) features, (K,F) prototypes -> (H,W) float32 max_k cos(f(u), p_k), clipped to [0,1]."""
     f, h, w = features.shape
     if len(prototypes) == 0:
         return np.zeros((h, w), np.float32)
     flat = features.reshape(f, h * w)
-    p = _unit(prototypes).astype(np.float32)
-    dots = p @ flat  # (K, HW)
-    sq = np.einsum("ij,ij->j", flat, flat)
-    if center is not None:
-        c = np.asarray(center, dtype=np.float32)
-        dots -= (p @ c)[:, None]
-        sq = np.maximum(sq - 2.0 * (c @ flat) + float(c @ c), 0.0)
-    sim = dots.max(axis=0) / (np.sqrt(sq) + _EPS)
-    return np.clip(sim, 0.0, 1.0).reshape(h, w).astype(np.float32)
+    dots = _unit(prototypes).astype(np.float32) @ flat  # (K, HW)
+    norms = np.sqrt(np.einsum("ij,ij->j", flat, flat)) + _EPS
+    return np.clip(dots.max(axis=0) / norms, 0.0, 1.0).reshape(h, w).astype(np.float32)
 
 
-def feature_mean(features: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
-    """(F,H,W) features -> (F,) float32 mean over `valid` (H,W) bool pixels (all when None; zeros if none)."""
+FeatureNorm = Literal["none", "center", "standardize"]
+
+
+def normalize_features(
+    features: np.ndarray, valid: np.ndarray | None = None, mode: FeatureNorm = "standardize"
+) -> np.ndarray:
+    """Per-image normalization of a (F,H,W) feature map before cosine similarity, statistics over `valid`
+    (H,W) bool pixels (all when None): "center" subtracts the mean feature; "standardize" also divides each
+    channel by its standard deviation (a diagonal whitening: without it, the few high-variance channels,
+    mostly brightness, dominate the cosine). Returns a new float32 array ("none": the input)."""
+    if mode == "none":
+        return features
     f = features.shape[0]
     flat = features.reshape(f, -1)
-    if valid is None:
-        return flat.mean(axis=1).astype(np.float32)
-    v = valid.reshape(-1).astype(np.float32)
-    n = float(v.sum())
-    return (flat @ v / n).astype(np.float32) if n > 0 else np.zeros(f, np.float32)
+    sel = flat if valid is None else flat[:, valid.reshape(-1)]
+    if sel.shape[1] == 0:
+        return np.zeros_like(features)
+    mu = sel.mean(axis=1, dtype=np.float64).astype(np.float32)
+    out = flat - mu[:, None]
+    if mode == "standardize":
+        sd = sel.std(axis=1, dtype=np.float64).astype(np.float32)
+        out /= (sd + 1e-3)[:, None]  # absolute floor: a (nearly) dead ReLU channel is not blown up to noise
+    elif mode != "center":
+        raise ValueError(f"feature norm {mode!r}: use 'none', 'center' or 'standardize'")
+    return out.reshape(features.shape)
 
 
 def polyline_pixels(colrow_px: np.ndarray, half_width_px: float, step_px: float = 1.0) -> np.ndarray:

@@ -27,7 +27,12 @@ import numpy as np
 
 from simimap.geo import GeoRaster
 from simimap.similarity.config import SatSimilarityConfig
-from simimap.similarity.prototypes import OnlinePrototypes, feature_mean, polyline_pixels, sample_features
+from simimap.similarity.prototypes import (
+    OnlinePrototypes,
+    normalize_features,
+    polyline_pixels,
+    sample_features,
+)
 
 log = logging.getLogger(__name__)
 
@@ -183,7 +188,7 @@ def compute_satellite_similarity(
         ph, pw = patch.shape[:2]
         feats = extractor.features(patch, None, scale=cfg.feature_scale)
         fh, fw = feats.shape[1:]
-        center = feature_mean(feats) if cfg.center_features else None
+        feats = normalize_features(feats, None, cfg.feature_norm)
         # road pixels of this patch, in feature-map pixels
         local = road_px - np.array([c0, r0])
         inside = (local[:, 0] > -1) & (local[:, 0] < pw) & (local[:, 1] > -1) & (local[:, 1] < ph)
@@ -192,8 +197,8 @@ def compute_satellite_similarity(
         if len(samples) == 0:
             continue
         protos = OnlinePrototypes(cfg.prototypes, feats.shape[0])
-        protos.update(samples if center is None else samples - center)
-        s = protos.similarity(feats, center)
+        protos.update(samples)
+        s = protos.similarity(feats)
         if (fh, fw) != (ph, pw):
             import cv2
 
