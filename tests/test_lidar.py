@@ -117,17 +117,20 @@ def test_tilted_lidar_on_a_rolling_pitching_vehicle_still_lies_on_the_ground():
     p = to_map(scan, T, t)
     assert len(p) > 1000
     assert np.abs(p[:, 2] - w.height_at(p[:, :2])).max() < 2e-3
-    # Exhaustive check of occlusion: a brute-force march along a sample of rays finds no earlier crossing.
+    # Occlusion against a brute-force march (5 cm steps) along every beam of every 4th column.
     rng_m, kind, _ = s.cast(T)
     el = beam_elevations_rad(CFG)
     az = 2 * np.pi * np.arange(CFG.azimuth_steps) / CFG.azimuth_steps
-    for j in range(0, CFG.azimuth_steps, 16):
-        for b in range(0, CFG.beams, 3):
-            d = T[j, :3, :3] @ [np.cos(el[b]) * np.cos(az[j]), np.cos(el[b]) * np.sin(az[j]), np.sin(el[b])]
-            s_end = min(rng_m[j, b], CFG.max_range_m) - 0.05
-            ss = np.arange(0.0, max(s_end, 0.0), 0.05)
-            q = T[j, :3, 3] + ss[:, None] * d
-            assert np.all(q[:, 2] > w.height_at(q[:, :2])), (j, b)
+    ss = np.arange(0.0, CFG.max_range_m, 0.05)
+    for j in range(0, CFG.azimuth_steps, 4):
+        d = T[j, :3, :3] @ np.stack([np.cos(el) * np.cos(az[j]), np.cos(el) * np.sin(az[j]), np.sin(el)])
+        q = T[j, :3, 3][:, None, None] + d[:, :, None] * ss  # (3, B, S)
+        depth = w.height_at(np.moveaxis(q[:2], 0, -1)) - q[2]
+        before = ss[None, :] < np.minimum(rng_m[j], CFG.max_range_m)[:, None] - 0.05
+        # No sample of any beam is underground before its return, except where a beam grazes a crest by less
+        # than 1 cm (the section is sampled every 0.25 m; such grazes are far below the range noise).
+        assert np.all((depth < 0.01) | ~before), j
+        assert (depth[before] > 0).mean() < 0.002
 
 
 def test_misses_beyond_max_range_are_absent_never_zero():

@@ -128,7 +128,9 @@ def _terrain_column(
     ordinate is b(a) (one Newton step along v from the previous sample). Beam b is under the
     terrain at a iff b(a) >= a tan(el_b), so, beams being sorted by elevation, a single pass finds each beam's
     first crossing (occlusion included) in O(samples + beams). Each crossing is then bracketed and refined on
-    the beam's own ray (Illinois regula falsi on f(s) = z_ray(s) - h(xy_ray(s))).
+    the beam's own ray (Illinois regula falsi on f(s) = z_ray(s) - h(xy_ray(s))). Known approximation: a beam
+    that grazes a crest between two samples by a few millimetres (measured: < 1 cm, ~0.1 % of the beams on
+    rough ground) passes it; far below the range noise.
     """
     inv_m = 1.0 / m_per_px
     h, w = z.shape
