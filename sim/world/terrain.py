@@ -345,7 +345,7 @@ MIN_POND_M2 = 40.0
 
 def flatten_ponds(base_m: np.ndarray, canvas: MapCanvas, water: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Give every pond (connected component of water (H,W) bool) a flat surface at its mean terrain height,
-    with shores blending back into the terrain over 3 m + 1 m per metre of cut/fill (at most 15 m).
+    with shores blending back into the terrain over 4 m + 2 m per metre of cut/fill (at most 15 m).
 
     Returns (heights (H,W) float32, pond weight (H,W) float32: 1 on the water, 0 beyond the shore)."""
     out = base_m.copy()
@@ -367,7 +367,9 @@ def flatten_ponds(base_m: np.ndarray, canvas: MapCanvas, water: np.ndarray) -> t
         d = ndimage.distance_transform_edt(~mine).astype(np.float32) * np.float32(canvas.m_per_px)
         z = out[r0:r1, c0:c1]
         dz = np.float32(levels[k]) - z
-        t = np.clip(d / np.minimum(np.float32(3.0) + np.abs(dz), np.float32(POND_SHORE_MAX_M)), 0.0, 1.0)
+        t = np.clip(
+            d / np.minimum(np.float32(4.0) + 2.0 * np.abs(dz), np.float32(POND_SHORE_MAX_M)), 0.0, 1.0
+        )
         wk = np.where(
             d <= POND_SHORE_MAX_M, np.float32(1.0) - t * t * (np.float32(3.0) - np.float32(2.0) * t), 0.0
         )

@@ -205,13 +205,37 @@ def _inside(xy: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.all((xy >= lo) & (xy <= hi), axis=1)
 
 
+MAX_SIDE_CUT_M = 2.5  # a side or parallel trail ends where it would have to cut/fill deeper than this
+
+
+def _cut_ok(height_fn: HeightFn | None, pts: np.ndarray, z0: float | None = None) -> np.ndarray:
+    """(N,) bool: where a trail along pts (1 m steps) can follow the terrain within MAX_SIDE_CUT_M when its
+    grade is limited to terrain.MAX_TRAIL_GRADE from its start (at height z0, or the terrain's)."""
+    if height_fn is None or len(pts) == 0:
+        return np.ones(len(pts), bool)
+    from sim.world.terrain import MAX_TRAIL_GRADE
+
+    z = height_fn(pts)
+    p = np.empty_like(z)
+    prev = z[0] if z0 is None else z0
+    for k in range(len(z)):  # grade-limited profile that follows the terrain as closely as it may
+        prev = min(max(z[k], prev - MAX_TRAIL_GRADE * STEP_M), prev + MAX_TRAIL_GRADE * STEP_M)
+        p[k] = prev
+    return np.abs(p - z) <= MAX_SIDE_CUT_M
+
+
 def _first_bad(ok: np.ndarray) -> int:
     bad = np.flatnonzero(~ok)
     return int(bad[0]) if len(bad) else len(ok)
 
 
 def _side_trails(
-    cfg: TrailsConfig, route: np.ndarray, lo: np.ndarray, hi: np.ndarray, rng: np.random.Generator
+    cfg: TrailsConfig,
+    route: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    rng: np.random.Generator,
+    height_fn: HeightFn | None = None,
 ) -> list[np.ndarray]:
     """`junctions` side trails branching off the route at 35-90 deg, 60-300 m long, not crossing it."""
     if cfg.junctions == 0:
@@ -238,6 +262,9 @@ def _side_trails(
             s_along = np.arange(1, m + 1) * STEP_M
             # leave the route at least 1:2 and then keep `clear` from it (never cross it); stay on the map
             ok = (d >= np.minimum(clear, s_along * 0.5)) & _inside(pts, lo, hi)
+            ok &= _cut_ok(
+                height_fn, pts, None if height_fn is None else float(height_fn(route[i : i + 1])[0])
+            )
             cut = _first_bad(ok)
             if cut >= 30:
                 out.append(np.concatenate([route[i : i + 1], pts[:cut]]))
@@ -246,7 +273,12 @@ def _side_trails(
 
 
 def _parallel_trails(
-    cfg: TrailsConfig, route: np.ndarray, lo: np.ndarray, hi: np.ndarray, rng: np.random.Generator
+    cfg: TrailsConfig,
+    route: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    rng: np.random.Generator,
+    height_fn: HeightFn | None = None,
 ) -> list[np.ndarray]:
     """`parallel_trails` distractors: offset copies (12-35 m) of route sections 150-500 m long, joining the
     route through a taper at one end, both ends or neither."""
@@ -275,7 +307,7 @@ def _parallel_trails(
             idx = np.arange(i0, i0 + length)
             pts = smooth[idx] + normal[idx] * prof[:, None]
             d, _ = tree.query(pts)
-            ok = (d >= 0.6 * np.abs(prof) - 0.5) & _inside(pts, lo, hi)
+            ok = (d >= 0.6 * np.abs(prof) - 0.5) & _inside(pts, lo, hi) & _cut_ok(height_fn, pts)
             if mode in (1, 3):
                 ok[:taper] = True
             cut = _first_bad(ok)
@@ -302,11 +334,11 @@ def generate_trails(
     trails = [Trail(route, cfg.trail_width_m, TrailKind.ROUTE)]
     trails += [
         Trail(resample_polyline(p), cfg.side_trail_width_m, TrailKind.SIDE)
-        for p in _side_trails(cfg, route, lo, hi, rng)
+        for p in _side_trails(cfg, route, lo, hi, rng, height_fn)
     ]
     trails += [
         Trail(p, cfg.side_trail_width_m, TrailKind.PARALLEL)
-        for p in _parallel_trails(cfg, route, lo, hi, rng)
+        for p in _parallel_trails(cfg, route, lo, hi, rng, height_fn)
     ]
     log.info(
         "trails: route %.0f m, %d side, %d parallel; bbox %.0f x %.0f m",
