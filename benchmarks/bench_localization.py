@@ -28,6 +28,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
@@ -51,7 +53,6 @@ def main(argv: list[str] | None = None) -> int:
     _set_threads(args.threads)
 
     import cv2
-    import numpy as np
 
     cv2.setNumThreads(args.threads)
     results = {"threads": args.threads, "particles": args.particles, "bev_px": args.bev_px}
@@ -66,11 +67,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _time(fn, repeats: int) -> tuple[float, object]:
+    """Median wall ms of `repeats` calls after a warm-up (the median resists other jobs on the machine)."""
     out = fn()  # warm-up (numba compile, caches)
-    t0 = time.perf_counter()
+    ts = []
     for _ in range(repeats):
+        t0 = time.perf_counter()
         out = fn()
-    return (time.perf_counter() - t0) / repeats * 1000.0, out
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts)) * 1000.0, out
 
 
 def speed(args, np) -> dict:
@@ -206,7 +210,7 @@ def _drive(np, seed: int, frames: int, bev_px: int):
 
 
 def accuracy(args, np) -> dict:
-    from simimap.methods import MethodConfig, OdometryOnly, SimiMapPose
+    from simimap.methods import MethodConfig, NccConfig, OdometryOnly, SimiMapPose
     from simimap.metrics import localization_metrics
     from simimap.path_matching import PathMatchingConfig
 
@@ -217,6 +221,9 @@ def accuracy(args, np) -> dict:
         "sharp": MethodConfig(pf_preset="sharp", path_matching=PathMatchingConfig(enabled=False)),
         "sharp + path matching": MethodConfig(pf_preset="sharp"),
         "adaptive": MethodConfig(pf_preset="adaptive", path_matching=PathMatchingConfig(enabled=False)),
+        "sharp + ZNCC": MethodConfig(
+            pf_preset="sharp", ncc=NccConfig(zero_mean=True), path_matching=PathMatchingConfig(enabled=False)
+        ),
     }
     keys = (
         "ate_m",

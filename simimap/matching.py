@@ -139,29 +139,49 @@ def _ncc_from_sums(num: np.ndarray, gg: float, ss: np.ndarray) -> np.ndarray:
     return out
 
 
+def _zncc_from_sums(num: np.ndarray, ss: np.ndarray, s1: np.ndarray, gg: float, n: int) -> np.ndarray:
+    """Zero-mean NCC from sums with a *centred* BEV G' = (G - mean_obs G)·m: num = sum G' S (= sum G'(S - mean
+    S), as sum G' = 0), gg = sum G'^2, ss = sum m S^2 and s1 (N,C) the per-channel sums of m S; n = observed
+    pixel count. Centring G first avoids the float32 cancellation of the raw-sums formula."""
+    if n == 0:
+        return np.zeros(len(num))
+    vs = ss - np.sum(s1 * s1, axis=1) / n
+    return _ncc_from_sums(num, gg, np.maximum(vs, 0.0))
+
+
 # ------------------------------------------------------------------------------------------------------------
 # reference
 
 
 def ncc_reference(
-    raster: GeoRaster, bev: np.ndarray, observed: np.ndarray, poses: np.ndarray, bev_m_per_px: float
+    raster: GeoRaster,
+    bev: np.ndarray,
+    observed: np.ndarray,
+    poses: np.ndarray,
+    bev_m_per_px: float,
+    zero_mean: bool = False,
 ) -> np.ndarray:
     """Eq. 3 per pose, literally: warp one patch per pose and correlate over observed pixels.
 
     raster: map (H_m,W_m[,C]); bev: (H,W[,C]) vehicle-aligned; observed: (H,W) bool; poses (N,3).
-    Returns (N,) float64 NCC (0 where a denominator vanishes).
+    zero_mean: subtract each channel's mean over the observed pixels from G and S first (ZNCC, not the
+    paper's eq. 3: an option, measured against it). Returns (N,) float64 NCC (0 where a denominator vanishes).
     """
     p = _check(raster, bev, observed, poses)
     g = _as_hwc(bev).astype(np.float64) * observed[..., None]
-    gg = float(np.sum(g * g))
     m = observed[..., None]
-    num = np.empty(len(p))
-    ss = np.empty(len(p))
+    n_obs = int(observed.sum())
+    out = np.zeros(len(p))
     for i, pose in enumerate(p):
         s = warp_patch(raster, pose, observed.shape, bev_m_per_px).astype(np.float64)
-        num[i] = np.sum(g * s)
-        ss[i] = np.sum(s * s * m)
-    return _ncc_from_sums(num, gg, ss)
+        gi = g
+        if zero_mean and n_obs:
+            s = (s - np.sum(s * m, axis=(0, 1)) / n_obs) * m
+            gi = (g - np.sum(g, axis=(0, 1)) / n_obs) * m
+        out[i] = _ncc_from_sums(
+            np.array([np.sum(gi * s)]), float(np.sum(gi * gi)), np.array([np.sum(s * s * m)])
+        )[0]
+    return out
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -228,20 +248,48 @@ def _shift_sums(win, gm, mk, dr, dc, nch, num, ss):  # pragma: no cover - numba
         ss[i] = b
 
 
+@numba.njit(fastmath=True, cache=True)
+def _shift_channel_sums(win, mk, dr, dc, nch, s1):  # pragma: no cover - numba
+    """s1[i, ch] = sum over the window view of shift i of mask · W[..., ch] (for the zero-mean option)."""
+    n = dr.shape[0]
+    h, wc = mk.shape
+    w = wc // nch
+    for i in range(n):
+        r0 = dr[i]
+        c0 = dc[i] * nch
+        for ch in range(nch):
+            s1[i, ch] = 0.0
+        for r in range(h):
+            row = win[r0 + r, c0 : c0 + wc]
+            m = mk[r]
+            for c in range(w):
+                for ch in range(nch):
+                    s1[i, ch] += m[c * nch + ch] * row[c * nch + ch]
+
+
 @dataclass(frozen=True)
 class _Bev:
     gm: np.ndarray  # (H, W*C) float32 G·mask, channels interleaved
     mk: np.ndarray  # (H, W*C) float32 mask per channel
     nch: int
     gg: float  # sum of (G·mask)^2
+    n_obs: int
     any_observed: bool
     shape: tuple[int, int]
 
 
-def _prepare_bev(bev: np.ndarray, observed: np.ndarray) -> _Bev:
+def _centred(g: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """(H,W,C) float32: G minus its per-channel mean over the observed pixels, 0 where unobserved."""
+    mean = g[observed].astype(np.float64).mean(axis=0) if observed.any() else np.zeros(g.shape[2])
+    return ((g - mean.astype(np.float32)) * observed[..., None]).astype(np.float32)
+
+
+def _prepare_bev(bev: np.ndarray, observed: np.ndarray, zero_mean: bool = False) -> _Bev:
     g = _as_hwc(bev)
     h, w, c = g.shape
     m = observed.astype(np.float32)
+    if zero_mean:
+        g = _centred(g, observed)
     gm = (g * m[..., None]).reshape(h, w * c)
     mk = np.repeat(m[..., None], c, axis=2).reshape(h, w * c)
     return _Bev(
@@ -249,6 +297,7 @@ def _prepare_bev(bev: np.ndarray, observed: np.ndarray) -> _Bev:
         np.ascontiguousarray(mk),
         c,
         float(np.sum(gm.astype(np.float64) ** 2)),
+        int(observed.sum()),
         bool(observed.any()),
         observed.shape,
     )
@@ -281,20 +330,21 @@ def ncc_fast(
     poses: np.ndarray,
     bev_m_per_px: float,
     yaw_bin_deg: float = 0.2,
+    zero_mean: bool = False,
 ) -> np.ndarray:
     """Eq. 3 at `snap_poses(poses)`: one map warp per yaw bin, per-particle sums over shifted views.
 
     Same arguments and result as `ncc_reference` (evaluated at the snapped poses). Cost: one warp of about
-    (H + spread) x (W + spread) pixels per occupied yaw bin plus K·C multiply-adds per pose (K observed
-    pixels).
+    (H + spread) x (W + spread) pixels per occupied yaw bin plus 2·H·W·C multiply-adds per pose (plus H·W·C
+    more with zero_mean).
     """
     p = _check(raster, bev, observed, poses)
-    pb = _prepare_bev(bev, observed)
-    return _ncc_fast_prepared(raster, pb, p, bev_m_per_px, yaw_bin_deg)
+    pb = _prepare_bev(bev, observed, zero_mean)
+    return _ncc_fast_prepared(raster, pb, p, bev_m_per_px, yaw_bin_deg, zero_mean)
 
 
 def _ncc_fast_prepared(
-    raster: GeoRaster, pb: _Bev, p: np.ndarray, m: float, yaw_bin_deg: float
+    raster: GeoRaster, pb: _Bev, p: np.ndarray, m: float, yaw_bin_deg: float, zero_mean: bool = False
 ) -> np.ndarray:
     out = np.zeros(len(p))
     if not pb.any_observed:
@@ -306,8 +356,14 @@ def _ncc_fast_prepared(
         num = np.empty(len(sel))
         ss = np.empty(len(sel))
         hw, ww, c = win.shape
-        _shift_sums(win.reshape(hw, ww * c), pb.gm, pb.mk, dr, dc, pb.nch, num, ss)
-        out[sel] = _ncc_from_sums(num, pb.gg, np.maximum(ss, 0.0))
+        flat = win.reshape(hw, ww * c)
+        _shift_sums(flat, pb.gm, pb.mk, dr, dc, pb.nch, num, ss)
+        if zero_mean:
+            s1 = np.empty((len(sel), pb.nch))
+            _shift_channel_sums(flat, pb.mk, dr, dc, pb.nch, s1)
+            out[sel] = _zncc_from_sums(num, ss, s1, pb.gg, pb.n_obs)
+        else:
+            out[sel] = _ncc_from_sums(num, pb.gg, np.maximum(ss, 0.0))
     return out
 
 
@@ -323,6 +379,7 @@ def ncc_dense(
     yaws_rad: np.ndarray,
     radius_px: int,
     bev_m_per_px: float,
+    zero_mean: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 3 for every lattice pose within +-radius_px BEV pixels (along the vehicle axes) of `center`, per
     yaw.
@@ -337,9 +394,11 @@ def ncc_dense(
     yaws = np.atleast_1d(np.asarray(yaws_rad, dtype=np.float64))
     h, w = observed.shape
     m = bev_m_per_px
-    gm = _as_hwc(bev) * observed[..., None]
+    g = _centred(_as_hwc(bev), observed) if zero_mean else _as_hwc(bev)
+    gm = g * observed[..., None]
     mask = observed.astype(np.float32)
     gg = float(np.sum(gm.astype(np.float64) ** 2))
+    n_obs = int(observed.sum())
     n = 2 * radius_px + 1
     ncc = np.zeros((len(yaws), n, n))
     poses = np.zeros((len(yaws), n, n, 3))
@@ -355,7 +414,17 @@ def ncc_dense(
         num = cv2.matchTemplate(win, np.ascontiguousarray(gm), cv2.TM_CCORR).astype(np.float64)
         sq = np.ascontiguousarray(np.sum(win * win, axis=2))
         ss = cv2.matchTemplate(sq, mask, cv2.TM_CCORR).astype(np.float64)
-        ncc[iy] = _ncc_from_sums(num.ravel(), gg, np.maximum(ss.ravel(), 0.0)).reshape(n, n)
+        if zero_mean:
+            s1 = np.stack(
+                [
+                    cv2.matchTemplate(np.ascontiguousarray(win[..., ch]), mask, cv2.TM_CCORR).ravel()
+                    for ch in range(win.shape[2])
+                ],
+                axis=1,
+            ).astype(np.float64)
+            ncc[iy] = _zncc_from_sums(num.ravel(), ss.ravel(), s1, gg, n_obs).reshape(n, n)
+        else:
+            ncc[iy] = _ncc_from_sums(num.ravel(), gg, np.maximum(ss.ravel(), 0.0)).reshape(n, n)
         d = np.arange(n)
         fwd = anchor_fl[0] - d[:, None] * m + 0 * d[None, :]
         left = anchor_fl[1] - d[None, :] * m + 0 * d[:, None]
@@ -366,22 +435,26 @@ def ncc_dense(
 
 
 class NccMatcher:
-    """Eq. 3 for many poses against one map, with the BEV prepared once per frame.
+    """Eq. 3 for many poses against one map.
 
-    `method`: "fast" (yaw-binned lattice, `ncc_fast`) or "reference" (`ncc_reference`).
+    `method`: "fast" (yaw-binned lattice, `ncc_fast`) or "reference" (`ncc_reference`); `zero_mean`: the
+    ZNCC option (not the paper's).
     """
 
-    def __init__(self, raster: GeoRaster, method: str = "fast", yaw_bin_deg: float = 0.2) -> None:
+    def __init__(
+        self, raster: GeoRaster, method: str = "fast", yaw_bin_deg: float = 0.2, zero_mean: bool = False
+    ) -> None:
         if method not in ("fast", "reference"):
             raise ValueError(f"NCC method must be 'fast' or 'reference', got {method!r}")
         self.raster = raster
         self.method = method
         self.yaw_bin_deg = yaw_bin_deg
+        self.zero_mean = zero_mean
 
     def score(
         self, bev: np.ndarray, observed: np.ndarray, poses: np.ndarray, bev_m_per_px: float
     ) -> np.ndarray:
         """(N,) NCC of the BEV (H,W[,C]) with mask (H,W) at poses (N,3)."""
         if self.method == "reference":
-            return ncc_reference(self.raster, bev, observed, poses, bev_m_per_px)
-        return ncc_fast(self.raster, bev, observed, poses, bev_m_per_px, self.yaw_bin_deg)
+            return ncc_reference(self.raster, bev, observed, poses, bev_m_per_px, self.zero_mean)
+        return ncc_fast(self.raster, bev, observed, poses, bev_m_per_px, self.yaw_bin_deg, self.zero_mean)

@@ -61,6 +61,7 @@ class MapPrior:
 class NccConfig(Config):
     method: Literal["fast", "reference"] = "fast"
     yaw_bin_deg: float = Field(0.2, gt=0.0, le=5.0)  # fast NCC's yaw discretization
+    zero_mean: bool = False  # ZNCC instead of eq. 3 (an option, not the paper)
     min_observed_fraction: float = Field(0.02, ge=0.0, le=1.0)  # skip the image update below this coverage
 
 
@@ -253,7 +254,9 @@ class _MatchingMethod:
     @property
     def matcher(self) -> NccMatcher:
         if self._matcher is None:
-            self._matcher = NccMatcher(self._map(), self.cfg.ncc.method, self.cfg.ncc.yaw_bin_deg)
+            self._matcher = NccMatcher(
+                self._map(), self.cfg.ncc.method, self.cfg.ncc.yaw_bin_deg, self.cfg.ncc.zero_mean
+            )
         return self._matcher
 
     def _correct(self, bev: BevImage) -> None:
@@ -295,7 +298,14 @@ class _MatchingMethod:
         yaws = centre.yaw_rad + np.arange(-half, half + 1e-12, step)
         radius_px = int(np.ceil(self.cfg.init_scan_radius_m / bev.m_per_px))
         ncc, poses = ncc_dense(
-            self._map(), image, observed, np.array([centre.x_m, centre.y_m]), yaws, radius_px, bev.m_per_px
+            self._map(),
+            image,
+            observed,
+            np.array([centre.x_m, centre.y_m]),
+            yaws,
+            radius_px,
+            bev.m_per_px,
+            self.cfg.ncc.zero_mean,
         )
         best = poses[np.unravel_index(int(np.argmax(ncc)), ncc.shape)]
         best_base = Pose2(*best).compose(_inverse(rel))

@@ -162,3 +162,33 @@ def test_more_than_four_channels(sim_map):
         ncc_reference(five, bev, obs, snap_poses(poses, 0.2, M), M),
         atol=1e-6,
     )
+
+
+@pytest.mark.parametrize("rgb", [False, True])
+def test_zero_mean_option_fast_dense_reference_agree(sim_map, rgb):
+    """The ZNCC option: per-channel means over observed pixels removed; invariant to a gain and offset of the
+    BEV; the three evaluations agree."""
+    rng = np.random.default_rng(7)
+    raster = rgb_map(sim_map, rng) if rgb else sim_map
+    true = np.array([-2.0, 2.0, 0.9])
+    bev, obs = bev_from_map(raster, true, 61, M, rng)
+    poses = true + np.column_stack([rng.normal(0, 1.0, (15, 2)), rng.normal(0, 0.01, 15)])
+    snapped = snap_poses(poses, 0.2, M)
+    ref = ncc_reference(raster, bev, obs, snapped, M, zero_mean=True)
+    np.testing.assert_allclose(ncc_fast(raster, bev, obs, poses, M, zero_mean=True), ref, atol=1e-5)
+    s = warp_patch(raster, snapped[0], obs.shape, M).astype(np.float64)
+    g = _hwc(bev).astype(np.float64)
+    g0 = (g - g[obs].mean(axis=0)) * obs[..., None]
+    s0 = (s - s[obs].mean(axis=0)) * obs[..., None]
+    assert ref[0] == pytest.approx(np.sum(g0 * s0) / np.sqrt(np.sum(g0**2) * np.sum(s0**2)), rel=1e-9)
+    brighter = np.where(obs if bev.ndim == 2 else obs[..., None], 2.0 * bev + 7.0, 0.0).astype(np.float32)
+    # invariant to gain and offset (up to the float32 rounding of the brightened input)
+    np.testing.assert_allclose(ncc_fast(raster, brighter, obs, poses, M, zero_mean=True), ref, atol=1e-4)
+    ncc, dp = ncc_dense(raster, bev, obs, true[:2], np.array([0.9]), 4, M, zero_mean=True)
+    np.testing.assert_allclose(
+        ncc.ravel(), ncc_reference(raster, bev, obs, dp.reshape(-1, 3), M, True), atol=1e-5
+    )
+
+
+def _hwc(a: np.ndarray) -> np.ndarray:
+    return a[..., None] if a.ndim == 2 else a
