@@ -20,12 +20,14 @@ This module is numpy + OpenCV + json only: it does not import MuJoCo, so `simima
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import os
 import re
 import shutil
 import uuid
+import zipfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,6 +56,8 @@ FORMAT_VERSION = 1
 HEADER = "log.json"
 FRAMES_DIR = "frames"
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]+$")
+_STORED_KEYS = frozenset({"scan_points_lidar_m"})
+PNG_COMPRESSION = 1  # zlib level of the camera PNGs: fast; levels 3-9 save ~10 % at 2-5x the time
 
 
 class LogError(ValueError):
@@ -145,6 +149,22 @@ def _frame_stem(i: int) -> str:
     return f"{i:06d}"
 
 
+def _savez(path: Path, arrays: dict[str, np.ndarray], compress: bool) -> None:
+    """numpy.savez with per-array compression: a standard .npz (numpy.load reads it).
+
+    LiDAR points (float64 with noisy mantissas) deflate by only ~10 % at ~50 ms a scan, so they are stored;
+    timestamps, rings and the rest shrink many-fold for little time and are deflated when `compress`.
+    """
+    with zipfile.ZipFile(path, "w", allowZip64=True) as zf:
+        for key, val in arrays.items():
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.asanyarray(val), allow_pickle=False)
+            deflate = compress and key not in _STORED_KEYS
+            zf.writestr(key + ".npy", buf.getvalue(),
+                        compress_type=zipfile.ZIP_DEFLATED if deflate else zipfile.ZIP_STORED,
+                        compresslevel=1 if deflate else None)
+
+
 def _write_frame(frames_dir: Path, i: int, frame: Frame, compress: bool) -> None:
     a: dict[str, np.ndarray] = {
         "index": np.int64(frame.index), "t_s": np.float64(frame.t_s),
@@ -170,12 +190,14 @@ def _write_frame(frames_dir: Path, i: int, frame: Frame, compress: bool) -> None
         px = np.asarray(im.pixels)
         if px.dtype != np.uint8 or px.ndim != 3 or px.shape[2] != 3:
             raise LogError(f"image of camera {im.camera!r} must be (H,W,3) uint8, got {px.shape} {px.dtype}")
-        if not cv2.imwrite(str(frames_dir / f"{stem}.{im.camera}.png"), np.ascontiguousarray(px[..., ::-1])):
+        ok = cv2.imwrite(str(frames_dir / f"{stem}.{im.camera}.png"), np.ascontiguousarray(px[..., ::-1]),
+                         [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
+        if not ok:
             raise LogError(f"could not write the PNG of camera {im.camera!r} in {frames_dir}")
         names.append(im.camera)
     a["image_cameras"] = np.array(names, dtype=np.str_)
     a["image_t_s"] = np.array([im.t_s for im in frame.images], dtype=np.float64)
-    (np.savez_compressed if compress else np.savez)(frames_dir / f"{stem}.npz", **a)
+    _savez(frames_dir / f"{stem}.npz", a, compress)
 
 
 def _read_frame(frames_dir: Path, i: int) -> Frame:
