@@ -15,6 +15,7 @@ Observation (a Dict with fixed shapes; fresh arrays every step; B beams, C azimu
     imu_accel_m_s2  (K,3) float64   specific force in the IMU frame (+9.81 up at rest)
     imu_valid       (K,)  int8      1 for the real samples (the first len(frame.imu) slots)
     gnss            (5,)  float64   [lat_deg, lon_deg, alt_m, yaw_enu_rad, horizontal_std_m], zeros in outages
+                                    (yaw_enu is true-ENU: map yaw = yaw_enu + geo.grid_convergence_rad(xy))
     gnss_valid      (1,)  int8
     t_s             (1,)  float64   frame time (end of the LiDAR revolution)
 
