@@ -71,8 +71,12 @@ class Simulation:
 
             world = generate_world(scenario)
         self.world = world
+        scene_cfg = scene_cfg or SceneConfig()
+        if not scenario.sensors.cameras_enabled:
+            # nothing will be drawn: skip the render tiles and their ground textures (most of the build time)
+            scene_cfg = scene_cfg.model_copy(update={"render_terrain": False})
         self.scene: Scene = build_scene(world, scenario.drive.season, scenario.drive.time_of_day, scene_cfg)
-        self.model = self.scene.model
+        self.model = self.scene.physics_model
         s = scenario.sensors
         self._lidar_period = 1.0 / s.lidar.rate_hz
         self._imu_period = 1.0 / s.imu.rate_hz

@@ -43,7 +43,7 @@ def make_world(length_m: float = 120.0, relief_m: float = 2.0, n_objects: int = 
             pts.append(p)
             kinds.append(int(rng.integers(0, 3)))
     kind = np.array(kinds, np.uint8)
-    pts = np.array(pts)
+    pts = np.array(pts, dtype=np.float64).reshape(-1, 2)
     tree = kind == ObjectKind.TREE
     objects = Objects(
         kind=kind, xy_map_m=pts, ground_z_m=np.zeros(len(kind)),

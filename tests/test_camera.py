@@ -16,7 +16,9 @@ from synthetic_world import ensure_appearance, make_world
 from sim.scenario import Season, TimeOfDay, load_scenario
 from sim.sensors.camera import CameraRig, camera_models
 from sim.ugv import constants as C
-from sim.world.build import build_scene
+from sim.world.build import SceneConfig, build_scene
+
+SMALL = SceneConfig(corridor_m=60.0, render_radius_m=50.0)  # less texture to build: faster tests
 
 ensure_appearance()
 
@@ -51,7 +53,7 @@ def test_intrinsics_from_hfov():
 @pytest.fixture(scope="module")
 def day_scene():
     world = make_world(length_m=100.0, relief_m=2.0)
-    return build_scene(world, Season.SUMMER, TimeOfDay.DAY)
+    return build_scene(world, Season.SUMMER, TimeOfDay.DAY, SMALL)
 
 
 @pytest.mark.parametrize("camera", ["rgb_front", "ir_left", "rgb_right"])
@@ -82,9 +84,9 @@ def test_projection_lands_on_rendered_marker(day_scene, camera):
             data.geom_xpos[gid] = p_map
             scene.obj_xy_map_m[j] = p_map[:2]
             scene._obj_tree = cKDTree(scene.obj_xy_map_m)
-            with_marker = rig.render_one(data, camera).astype(np.float32)
+            with_marker = rig.render_one(data, camera, synced=True).astype(np.float32)
             data.geom_xpos[gid] = p_map + [0, 0, -50.0]  # hide it underground
-            without = rig.render_one(data, camera).astype(np.float32)
+            without = rig.render_one(data, camera, synced=True).astype(np.float32)
             diff = np.abs(with_marker - without).sum(axis=2)
             mask = diff > 30
             assert mask.sum() > 5, "the marker was not drawn"
@@ -104,7 +106,7 @@ def test_night_rgb_dark_ir_not():
     world = make_world(length_m=100.0, relief_m=2.0)
     means = {}
     for tod in (TimeOfDay.DAY, TimeOfDay.NIGHT):
-        scene = build_scene(world, Season.SUMMER, tod)
+        scene = build_scene(world, Season.SUMMER, tod, SMALL)
         data = mujoco.MjData(scene.model)
         _place_ugv(scene, data, world.route_xy_map_m[20], 0.0)
         rig = CameraRig(scene, world.scenario.sensors.camera)

@@ -31,22 +31,26 @@ def scene(world):
 
 def test_hfield_window_matches_world_heights(world, scene):
     """Rays cast straight down onto the physics height field hit the world's terrain (flip + normalization)."""
-    data = mujoco.MjData(scene.model)
+    data = mujoco.MjData(scene.physics_model)
     center = world.route_xy_map_m[40]
     scene.recenter_terrain(data, center, force=True)
-    mujoco.mj_forward(scene.model, data)
+    data.qpos[2] = -1000.0  # the UGV's tyres share the physics-only group: move it out of the rays' way
+    mujoco.mj_forward(scene.physics_model, data)
     rng = np.random.default_rng(0)
     pts = center + rng.uniform(-40.0, 40.0, (200, 2))
     groups = np.zeros(6, np.uint8)
     groups[C.GROUP_PHYSICS_ONLY] = 1
     geomid = np.zeros(1, np.int32)
-    z_hit = []
+    z_hit, on_terrain = [], []
+    terrain = mujoco.mj_name2id(scene.physics_model, mujoco.mjtObj.mjOBJ_GEOM, C.TERRAIN_GEOM)
     for p in pts:
-        dist = mujoco.mj_ray(scene.model, data, np.array([p[0], p[1], 500.0]), np.array([0.0, 0.0, -1.0]), groups,
-                             1, -1, geomid)
-        assert geomid[0] == mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_GEOM, C.TERRAIN_GEOM)
+        dist = mujoco.mj_ray(scene.physics_model, data, np.array([p[0], p[1], 500.0]), np.array([0.0, 0.0, -1.0]),
+                             groups, 1, -1, geomid)
         z_hit.append(500.0 - dist)
-    err = np.abs(np.array(z_hit) - world.height_at(pts))
+        on_terrain.append(geomid[0] == terrain)  # else a (colliding) object stands there
+    on_terrain = np.array(on_terrain)
+    assert on_terrain.mean() > 0.9
+    err = np.abs(np.array(z_hit) - world.height_at(pts))[on_terrain]
     # MuJoCo triangulates each grid cell while World.height_at is bilinear: they agree to a few mm here
     assert err.max() < 0.03, err.max()
 
@@ -77,6 +81,13 @@ def test_objects_and_tiles_present(world, scene):
     d = np.min(np.hypot(*(o.xy_map_m[:, None, :] - world.route_xy_map_m[None]).transpose(2, 0, 1)), axis=1)
     n_trees = int(np.sum((o.kind == 0) & (d <= scene.cfg.corridor_m)))
     assert len(trunks) == n_trees
+    # the physics model: the UGV, the height field and only the colliding objects within reach of the route
+    pm = scene.physics_model
+    names = [mujoco.mj_id2name(pm, mujoco.mjtObj.mjOBJ_GEOM, i) or "" for i in range(pm.ngeom)]
+    assert not any(nm.startswith(C.TILE_PREFIX) for nm in names)
+    p_trunks = [nm for nm in names if nm.endswith("_trunk")]
+    assert len(p_trunks) == int(np.sum((o.kind == 0) & (d <= scene.cfg.physics_objects_m)))
+    assert not any(nm.endswith("_crown") and f"{nm[:-6]}_trunk" in names for nm in names)  # no tree crowns
 
 
 def test_culling_limits_drawn_geoms(world, scene):
@@ -178,7 +189,7 @@ def test_smoke_scene_compiles_and_steps_cleanly(name):
 
     world = generate_world(load_scenario(name))
     scene = build_scene(world, world.scenario.drive.season, world.scenario.drive.time_of_day)
-    m = scene.model
+    m = scene.physics_model
     d = mujoco.MjData(m)
     start = world.route_xy_map_m[0]
     scene.recenter_terrain(d, start, force=True)
@@ -198,9 +209,9 @@ def test_every_scene_compiles(path):
 
     world = generate_world(load_scenario(path))
     scene = build_scene(world, world.scenario.drive.season, world.scenario.drive.time_of_day)
-    d = mujoco.MjData(scene.model)
+    d = mujoco.MjData(scene.physics_model)
     scene.recenter_terrain(d, world.route_xy_map_m[0], force=True)
     for _ in range(50):
-        mujoco.mj_step(scene.model, d)
+        mujoco.mj_step(scene.physics_model, d)
     assert np.all(np.isfinite(d.qpos))
     assert all(d.warning[i].number == 0 for i in range(len(d.warning)))

@@ -12,6 +12,7 @@ from synthetic_world import ensure_appearance, make_world
 
 from sim.scenario import load_scenario
 from sim.simulation import Simulation, SimulationError
+from sim.world.build import SceneConfig
 from sim.ugv import constants as C
 
 ensure_appearance()
@@ -31,7 +32,7 @@ def world():
 
 def test_frame_contents_and_rates(world):
     sc = _scenario(cameras=True)
-    sim = Simulation(sc, world=world, seed=3)
+    sim = Simulation(sc, world=world, seed=3, scene_cfg=SceneConfig(corridor_m=50.0, render_radius_m=40.0))
     frames = [sim.step_frame() for _ in range(3)]
     period = 1.0 / sc.sensors.lidar.rate_hz
     for i, f in enumerate(frames):

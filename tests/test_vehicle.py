@@ -83,3 +83,29 @@ def test_vehicle_follows_route_upright(drive_run):
     assert 4.0 < speed.max() < 5.6
     # the suspension lets the body pitch and roll on the undulating ground
     assert np.ptp(tilt) > 0.2
+
+
+def test_vehicle_cannot_drive_through_a_rock():
+    """A rock beside the route is solid: driven straight at it, the UGV stops at it."""
+    import dataclasses
+
+    sc = load_scenario("smoke").with_overrides(**{"sensors.cameras_enabled": False, "sensors.lidar.beams": 8,
+                                                  "sensors.lidar.azimuth_steps": 64})
+    world = make_world(length_m=60.0, relief_m=0.0, n_objects=0, scenario=sc)
+    start = world.route_xy_map_m[0]
+    rock_xy = start + np.array([0.0, 14.0])  # 14 m north of the start, well off the (eastward) route
+    rock = dataclasses.replace(
+        world.objects, kind=np.array([2], np.uint8), xy_map_m=rock_xy[None], ground_z_m=world.height_at(rock_xy[None]),
+        trunk_radius_m=np.zeros(1), trunk_height_m=np.zeros(1), crown_center_height_m=np.array([0.6]),
+        crown_radius_m=np.array([1.2]), crown_half_height_m=np.array([1.0]))
+    world = dataclasses.replace(world, objects=rock)
+    sim = Simulation(sc, world=world, seed=0)
+    # turn the UGV to face the rock (north), then drive straight at it
+    d = sim.data
+    d.qpos[3:7] = [np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)]
+    mujoco.mj_forward(sim.model, d)
+    for _ in range(70):
+        f = sim.step_frame(command=(0.0, 3.0))
+    y = f.truth.T_map_base[1, 3] - start[1]
+    assert 5.0 < y < 14.0 - 1.2 - 1.9, y  # moved towards it, stopped with the bumper (2 m ahead) at the rock
+    assert np.linalg.norm(f.truth.v_map_m_s) < 0.5

@@ -58,6 +58,7 @@ class CameraRig:
         self._hfov = np.deg2rad(cfg.hfov_deg)
         self._rad_per_px = float(self._hfov / cfg.width_px)
         self._local = threading.local()
+        self._rdata = mujoco.MjData(scene.model)  # render-model state, synced from the physics state
         self.option = mujoco.MjvOption()
         self.option.geomgroup[:] = 0
         self.option.geomgroup[C.GROUP_VEHICLE] = 1
@@ -90,10 +91,26 @@ class CameraRig:
             v.close()
         self._local.views = {}
 
-    def render_one(self, data: mujoco.MjData, name: str) -> np.ndarray:
-        """(H,W,3) uint8 image of one camera at the state in `data` (kinematics must be current)."""
+    def sync(self, data: mujoco.MjData) -> mujoco.MjData:
+        """Copy a physics (or render) state into the render model's data and compute its kinematics."""
+        rd = self._rdata
+        if data is rd:
+            return rd
+        if data.qpos.shape != rd.qpos.shape:
+            raise ValueError(f"state has {data.qpos.shape[0]} qpos, the render model {rd.qpos.shape[0]}: "
+                             "pass the MjData of this scene's physics_model or model")
+        rd.qpos[:] = data.qpos
+        rd.mocap_pos[:] = data.mocap_pos
+        rd.mocap_quat[:] = data.mocap_quat
+        mujoco.mj_kinematics(self.scene.model, rd)
+        mujoco.mj_camlight(self.scene.model, rd)
+        return rd
+
+    def render_one(self, data: mujoco.MjData, name: str, synced: bool = False) -> np.ndarray:
+        """(H,W,3) uint8 image of one camera at the state in `data` (MjData of the physics or render model)."""
         cm = next(c for c in self.models if c.name == name)
         cid = self._cam_ids[name]
+        data = data if synced else self.sync(data)
         pos = data.cam_xpos[cid]
         fwd = -data.cam_xmat[cid].reshape(3, 3)[:, 2]  # MuJoCo cameras look along -z
         scene = self.scene
@@ -119,7 +136,9 @@ class CameraRig:
     def render(self, data: mujoco.MjData, t_s: float, names: tuple[str, ...] | None = None) -> tuple[CameraImage, ...]:
         """Images of the named cameras (all by default), stamped t_s."""
         names = names or tuple(c.name for c in self.models)
-        return tuple(CameraImage(t_s=float(t_s), camera=n, pixels=self.render_one(data, n)) for n in names)
+        rd = self.sync(data)
+        return tuple(CameraImage(t_s=float(t_s), camera=n, pixels=self.render_one(rd, n, synced=True))
+                     for n in names)
 
 
 class _GlView:

@@ -21,6 +21,10 @@ What the model holds, and why:
 - **Objects**: trees (trunk cylinder + crown ellipsoid), bushes and rocks (ellipsoids) within the corridor,
   coloured by `sim.world.appearance.object_colors`. Trunks, bushes and rocks collide with the vehicle; crowns
   (foliage overhead) do not.
+- **Two models**: the render model holds everything that is drawn (tiles, every object in the corridor);
+  the physics model only the UGV, the height field and the colliding objects within `physics_objects_m` of
+  the route, because MuJoCo's kinematics touch every geom each step (12k static geoms made a step 5x slower).
+  Both share the UGV's bodies and joints, so a render state is the physics qpos (sim.sensors.camera).
 - **Culling** (render cost must not grow with the route): every tile and object geom lives in `GROUP_HIDDEN`;
   before each camera render, `Scene.prepare_render` moves the geoms inside that camera's view cone and within
   `render_radius_m` into `GROUP_VISIBLE` (a vectorized write to `model.geom_group`) and swaps the RGB or IR
@@ -73,6 +77,8 @@ class SceneConfig(Config):
     sun_azimuth_deg: float = 135.0  # counter-clockwise from east (135 = from the north-west)
     texture_block_m: float = 200.0  # render_ground is called on blocks of this size (then cut into tiles)
     texture_slots: int = 200  # streamed tile textures per modality (GL contexts hold at most 1000 textures)
+    render_terrain: bool = True  # False: no render tiles or ground textures (no cameras; builds in seconds)
+    physics_objects_m: float = 30.0  # objects within this distance of the route collide (physics model)
 
 
 @dataclass
@@ -84,7 +90,8 @@ class Scene:
     window); one Scene belongs to one simulation.
     """
 
-    model: mujoco.MjModel
+    model: mujoco.MjModel  # the render model (everything drawn; also used by tests and tools)
+    physics_model: mujoco.MjModel  # what the simulation steps: UGV, height field, objects within reach
     world: World
     season: Season
     time_of_day: TimeOfDay
@@ -139,7 +146,8 @@ class Scene:
         if len(need) > K:
             raise ValueError(
                 f"{len(need)} terrain tiles lie within {self.stream_radius_m:.0f} m but the scene has only {K} "
-                f"texture slots: raise SceneConfig.texture_slots or lower render_radius_m")
+                f"texture slots: raise SceneConfig.texture_slots or lower render_radius_m"
+            )
         needed = np.zeros(len(self.tile_slot), bool)
         needed[need] = True
         new = need[self.tile_slot[need] < 0]
@@ -153,8 +161,10 @@ class Scene:
                 self.tile_slot[old] = -1
             self.slot_tile[slot] = tile
             self.tile_slot[tile] = slot
-            for tex_id, pixels in ((self.slot_tex_rgb[slot], self.tile_tex_rgb[tile]),
-                                   (self.slot_tex_ir[slot], np.repeat(self.tile_tex_ir[tile][..., None], 3, 2))):
+            for tex_id, pixels in (
+                (self.slot_tex_rgb[slot], self.tile_tex_rgb[tile]),
+                (self.slot_tex_ir[slot], np.repeat(self.tile_tex_ir[tile][..., None], 3, 2)),
+            ):
                 adr = m.tex_adr[tex_id]
                 m.tex_data[adr : adr + pixels.size] = pixels.ravel()
             self.slot_version[slot] += 1
@@ -178,16 +188,24 @@ class Scene:
         r0 = int(np.clip(np.rint(cr[1]) - (n - 1) // 2, 0, h - n))
         block = self.world.height_m[r0 : r0 + n, c0 : c0 + n][::-1]  # hfield rows run south -> north
         elev = (block.astype(np.float64) - self.hfield_z0_m) / self.hfield_zrange_m
-        adr = self.model.hfield_adr[self.hfield_id]
-        self.model.hfield_data[adr : adr + n * n] = elev.ravel().astype(np.float32)
+        elev = elev.ravel().astype(np.float32)
+        for m in (self.physics_model, self.model):
+            adr = m.hfield_adr[self.hfield_id]
+            m.hfield_data[adr : adr + n * n] = elev
         center = canvas.px_to_map(np.array([c0 + (n - 1) / 2, r0 + (n - 1) / 2]))
         self.hfield_center_xy_m = center
         data.mocap_pos[self.hfield_mocap_id] = [center[0], center[1], self.hfield_z0_m]
         return True
 
     # --- rendering -----------------------------------------------------------------------------------------
-    def prepare_render(self, cam_pos_map_m: np.ndarray, cam_forward_map: np.ndarray, hfov_rad: float,
-                       modality: Modality, rad_per_px: float = 0.0) -> int:
+    def prepare_render(
+        self,
+        cam_pos_map_m: np.ndarray,
+        cam_forward_map: np.ndarray,
+        hfov_rad: float,
+        modality: Modality,
+        rad_per_px: float = 0.0,
+    ) -> int:
         """Show only the tiles/objects in one camera's view and swap in the modality's materials.
 
         cam_pos_map_m (3,), cam_forward_map (3,) unit optical axis in the map frame. A geom is shown when it is
@@ -216,8 +234,10 @@ class Scene:
             if tree is None:
                 continue
             r_obj = self.tile_radius_m if rad is None else None
-            idx = np.asarray(tree.query_ball_point(p, radius + (self.tile_radius_m if rad is None else 12.0)),
-                             dtype=np.intp)
+            idx = np.asarray(
+                tree.query_ball_point(p, radius + (self.tile_radius_m if rad is None else 12.0)),
+                dtype=np.intp,
+            )
             if len(idx) == 0:
                 continue
             d = xy[idx] - p
@@ -312,8 +332,15 @@ def _route_distance(world: World, xy: np.ndarray) -> np.ndarray:
     return cKDTree(world.route_xy_map_m).query(xy, k=1)[0]
 
 
-def _tile_mesh(x0: float, y0: float, size: float, step: float, world: World, skirt_m: float = 0.3,
-               tex_margin: float = 0.0) -> tuple[np.ndarray, ...]:
+def _tile_mesh(
+    x0: float,
+    y0: float,
+    size: float,
+    step: float,
+    world: World,
+    skirt_m: float = 0.3,
+    tex_margin: float = 0.0,
+) -> tuple[np.ndarray, ...]:
     """Vertices (V,3), faces (F,3) and texcoords (V,2) of one terrain tile whose south-west corner is x0, y0.
 
     Texture coordinates: u east, v = 0 at the north edge of the tile's texture (a north-up texture buffer's
@@ -350,12 +377,36 @@ def _tile_mesh(x0: float, y0: float, size: float, step: float, world: World, ski
 
 
 def _add_texture(spec: mujoco.MjSpec, name: str, rgb: np.ndarray) -> None:
-    t = spec.add_texture(name=name, type=mujoco.mjtTexture.mjTEXTURE_2D, width=rgb.shape[1],
-                         height=rgb.shape[0], nchannel=3)
+    t = spec.add_texture(
+        name=name, type=mujoco.mjtTexture.mjTEXTURE_2D, width=rgb.shape[1], height=rgb.shape[0], nchannel=3
+    )
     t.data = np.ascontiguousarray(rgb, dtype=np.uint8).tobytes()
 
 
-def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: SceneConfig | None = None) -> Scene:
+def _add_terrain_window(spec: mujoco.MjSpec, world: World, cfg: SceneConfig) -> tuple[int, float, float]:
+    """Add the physics height-field window on its mocap body; returns (rows = cols, z0_m, zrange_m)."""
+    g = world.canvas.m_per_px
+    h, w = world.height_m.shape
+    n = int(2 * round(cfg.hfield_half_size_m / g) + 1)
+    n = min(n, (min(h, w) - 1) // 2 * 2 + 1)
+    if n < 9:
+        raise ValueError(f"world height grid {world.height_m.shape} is too small for a physics height field")
+    z_min, z_max = float(world.height_m.min()), float(world.height_m.max())
+    z0, zrange = z_min - 1.0, max(z_max - z_min + 2.0, 1.0)
+    half = (n - 1) / 2 * g
+    hf = spec.add_hfield(name=C.TERRAIN_HFIELD, nrow=n, ncol=n, size=[half, half, zrange, 1.0])
+    hf.userdata = np.zeros(n * n, np.float32)  # filled by Scene.recenter_terrain
+    tb = spec.worldbody.add_body(name=C.TERRAIN_BODY, mocap=True, pos=[0, 0, z0])
+    tb.add_geom(
+        name=C.TERRAIN_GEOM, type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname=C.TERRAIN_HFIELD, contype=0,
+        conaffinity=1, group=C.GROUP_PHYSICS_ONLY, friction=[1.0, 0.02, 0.002], rgba=[0.4, 0.35, 0.3, 1],
+    )
+    return n, z0, zrange
+
+
+def build_scene(
+    world: World, season: Season, time_of_day: TimeOfDay, cfg: SceneConfig | None = None
+) -> Scene:
     """Build and compile the MuJoCo scene of a World for one drive season and time of day.
 
     The UGV (sim/ugv/ugv.xml) is placed at the map origin; the simulation puts it on the route start.
@@ -378,7 +429,9 @@ def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: Scene
     vis.map.zfar = 400.0 / extent
     vis.map.fogstart = cfg.fog_start_m / extent
     vis.map.fogend = cfg.fog_end_m / extent
-    vis.headlight.active = 0  # the viewer's headlight is not a real light: the sun / headlights light the scene
+    vis.headlight.active = (
+        0  # the viewer's headlight is not a real light: the sun / headlights light the scene
+    )
     vis.headlight.ambient = [0.0, 0.0, 0.0]
     vis.headlight.diffuse = [0.0, 0.0, 0.0]
     vis.headlight.specular = [0.0, 0.0, 0.0]
@@ -389,12 +442,18 @@ def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: Scene
     vis.quality.numslices = 16  # ellipsoids/cylinders: fewer vertices per object (render cost ~ vertices)
     vis.quality.numstacks = 8
     vis.quality.numquads = 1
-    sky_top, sky_horizon = ([0.01, 0.01, 0.02], [0.02, 0.02, 0.03]) if night else (
-        [0.35, 0.55, 0.85], [0.78, 0.84, 0.9])
+    sky_top, sky_horizon = (
+        ([0.01, 0.01, 0.02], [0.02, 0.02, 0.03]) if night else ([0.35, 0.55, 0.85], [0.78, 0.84, 0.9])
+    )
     vis.rgba.fog = [*sky_horizon, 1.0]
     vis.rgba.haze = [*sky_horizon, 1.0]
-    sky = spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
-                           builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, width=256, height=256)
+    sky = spec.add_texture(
+        name="sky",
+        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+        width=256,
+        height=256,
+    )
     sky.rgb1 = sky_top
     sky.rgb2 = sky_horizon
 
@@ -402,9 +461,15 @@ def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: Scene
     el, az = np.deg2rad(cfg.sun_elevation_deg), np.deg2rad(cfg.sun_azimuth_deg)
     sun_dir = -np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
     spec.worldbody.add_light(
-        name=C.SUN_LIGHT, type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=[0, 0, 100], dir=sun_dir,
-        diffuse=[0.72, 0.7, 0.66], ambient=[0.38, 0.4, 0.43], specular=[0.05, 0.05, 0.05],
-        castshadow=False, active=not night,
+        name=C.SUN_LIGHT,
+        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+        pos=[0, 0, 100],
+        dir=sun_dir,
+        diffuse=[0.72, 0.7, 0.66],
+        ambient=[0.38, 0.4, 0.43],
+        specular=[0.05, 0.05, 0.05],
+        castshadow=False,
+        active=not night,
     )
     for light in spec.lights:
         if light.name in C.HEADLIGHTS:
@@ -423,23 +488,13 @@ def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: Scene
         cam.fovy = fovy
     spec.site(C.LIDAR_SITE).pos = lidar_pose_base(sensors.lidar)[:3, 3]
 
-    # ---- physics height field window --------------------------------------------------------------------
+    # ---- physics height field window (in both models) ----------------------------------------------------
+    n, z0, zrange = _add_terrain_window(spec, world, cfg)
+    pspec = mujoco.MjSpec.from_file(str(C.UGV_XML))
+    pspec.modelname = f"physics_{world.scenario.name}"
+    pspec.site(C.LIDAR_SITE).pos = lidar_pose_base(sensors.lidar)[:3, 3]
+    _add_terrain_window(pspec, world, cfg)
     canvas = world.canvas
-    g = canvas.m_per_px
-    h, w = world.height_m.shape
-    n = int(2 * round(cfg.hfield_half_size_m / g) + 1)
-    n = min(n, (min(h, w) - 1) // 2 * 2 + 1)
-    if n < 9:
-        raise ValueError(f"world height grid {world.height_m.shape} is too small for a physics height field")
-    z_min, z_max = float(world.height_m.min()), float(world.height_m.max())
-    z0, zrange = z_min - 1.0, max(z_max - z_min + 2.0, 1.0)
-    half = (n - 1) / 2 * g
-    hf = spec.add_hfield(name=C.TERRAIN_HFIELD, nrow=n, ncol=n, size=[half, half, zrange, 1.0])
-    hf.userdata = np.zeros(n * n, np.float32)  # filled by Scene.recenter_terrain
-    tb = spec.worldbody.add_body(name=C.TERRAIN_BODY, mocap=True, pos=[0, 0, z0])
-    tb.add_geom(name=C.TERRAIN_GEOM, type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname=C.TERRAIN_HFIELD,
-                contype=0, conaffinity=1, group=C.GROUP_PHYSICS_ONLY, friction=[1.0, 0.02, 0.002],
-                rgba=[0.4, 0.35, 0.3, 1])
 
     # ---- render tiles over the route corridor -----------------------------------------------------------
     S = cfg.tile_size_m
@@ -452,6 +507,8 @@ def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: Scene
     sw = np.stack([gx.ravel(), gy.ravel()], 1) * S  # south-west corners
     centers = sw + S / 2
     need = _route_distance(world, centers) <= cfg.corridor_m + S / np.sqrt(2)
+    if not cfg.render_terrain:
+        need[:] = False
     sw, centers = sw[need], centers[need]
     tpx = int(round(S / cfg.texture_m_per_px))
     mpx = TEXTURE_MARGIN_PX
@@ -466,8 +523,13 @@ def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: Scene
     for (bx, by), members in blocks.items():
         bw = blk_tiles * S
         mm = mpx * cfg.texture_m_per_px
-        bcanvas = MapCanvas(bx * bw - mm, (by + 1) * bw + mm, cfg.texture_m_per_px, blk_tiles * tpx + 2 * mpx,
-                            blk_tiles * tpx + 2 * mpx)
+        bcanvas = MapCanvas(
+            bx * bw - mm,
+            (by + 1) * bw + mm,
+            cfg.texture_m_per_px,
+            blk_tiles * tpx + 2 * mpx,
+            blk_tiles * tpx + 2 * mpx,
+        )
         rgb = render_ground(world, bcanvas, season, time_of_day, Modality.RGB)
         ir = render_ground(world, bcanvas, season, time_of_day, Modality.IR).mean(axis=2)
         for i in members:
@@ -475,20 +537,26 @@ def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: Scene
             row0 = int(round((bcanvas.y_max_m - (sw[i, 1] + S)) / cfg.texture_m_per_px)) - mpx
             tile_tex_rgb[i] = rgb[row0 : row0 + tex_px, col0 : col0 + tex_px]
             tile_tex_ir[i] = np.rint(ir[row0 : row0 + tex_px, col0 : col0 + tex_px])
-    K = int(cfg.texture_slots)
+    K = int(cfg.texture_slots) if cfg.render_terrain else 0
     blank = np.full((tex_px, tex_px, 3), 128, np.uint8)
     for k in range(K):
         for mod in (Modality.RGB, Modality.IR):
             name = f"slot_{k}_{mod.value}"
             _add_texture(spec, name, blank)
-            mat = spec.add_material(name=name, specular=0.0, shininess=0.0, reflectance=0.0,
-                                    emission=1.0 if mod is Modality.IR else 0.0)
+            mat = spec.add_material(
+                name=name,
+                specular=0.0,
+                shininess=0.0,
+                reflectance=0.0,
+                emission=1.0 if mod is Modality.IR else 0.0,
+            )
             mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = name
     for i, corner in enumerate(sw):
         c3 = None
         for suffix, step in (("", cfg.tile_vertex_m), ("_far", cfg.tile_far_vertex_m)):
-            verts, faces, uv = _tile_mesh(float(corner[0]), float(corner[1]), S, step, world,
-                                          tex_margin=mpx / tex_px)
+            verts, faces, uv = _tile_mesh(
+                float(corner[0]), float(corner[1]), S, step, world, tex_margin=mpx / tex_px
+            )
             name = f"{C.TILE_PREFIX}{i}{suffix}"
             mesh = spec.add_mesh(name=name)
             # vertices relative to the tile centre (float32 precision), the geom carries the offset
@@ -499,8 +567,15 @@ def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: Scene
             mesh.usertexcoord = uv.ravel().astype(np.float32)
             mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
             spec.worldbody.add_geom(
-                name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, material="slot_0_rgb", pos=c3,
-                contype=0, conaffinity=0, group=C.GROUP_HIDDEN, mass=0.0,
+                name=name,
+                type=mujoco.mjtGeom.mjGEOM_MESH,
+                meshname=name,
+                material="slot_0_rgb",
+                pos=c3,
+                contype=0,
+                conaffinity=0,
+                group=C.GROUP_HIDDEN,
+                mass=0.0,
             )
 
     # ---- objects ----------------------------------------------------------------------------------------
@@ -518,20 +593,34 @@ def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: Scene
         half_width = world.scenario.trails.trail_width_m / 2
         blocking = d_route - np.maximum(objs.crown_radius_m, objs.trunk_radius_m) < half_width + 0.5
         if np.any(blocking[keep]):
-            log.warning("%d objects stand in the route corridor; they are drawn but do not collide",
-                        int(np.sum(blocking[keep])))
+            log.warning(
+                "%d objects stand in the route corridor; they are drawn but do not collide",
+                int(np.sum(blocking[keep])),
+            )
         for k in keep:
             kind = ObjectKind(int(objs.kind[k]))
             x, y = objs.xy_map_m[k]
             gz = float(objs.ground_z_m[k])
             collide = 0 if blocking[k] else 1
+            in_reach = collide and d_route[k] <= cfg.physics_objects_m
             if objs.trunk_radius_m[k] > 0 and objs.trunk_height_m[k] > 0:
                 th = float(objs.trunk_height_m[k])
                 nm = f"{C.OBJECT_PREFIX}{k}_trunk"
+                if in_reach:
+                    pspec.worldbody.add_geom(
+                        name=nm, type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[float(objs.trunk_radius_m[k]), th / 2, 0],
+                        pos=[x, y, gz + th / 2], contype=0, conaffinity=1, group=C.GROUP_PHYSICS_ONLY,
+                    )
                 spec.worldbody.add_geom(
-                    name=nm, type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[float(objs.trunk_radius_m[k]), th / 2, 0],
-                    pos=[x, y, gz + th / 2], contype=0, conaffinity=collide, group=C.GROUP_HIDDEN,
-                    material="obj_rgb", rgba=[*(trunk_rgb[k] / 255.0), 1.0],
+                    name=nm,
+                    type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                    size=[float(objs.trunk_radius_m[k]), th / 2, 0],
+                    pos=[x, y, gz + th / 2],
+                    contype=0,
+                    conaffinity=collide,
+                    group=C.GROUP_HIDDEN,
+                    material="obj_rgb",
+                    rgba=[*(trunk_rgb[k] / 255.0), 1.0],
                 )
                 obj_names.append(nm)
                 obj_xy.append((x, y))
@@ -542,10 +631,21 @@ def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: Scene
             if r > 0 and hh > 0:
                 nm = f"{C.OBJECT_PREFIX}{k}_crown"
                 solid = kind is not ObjectKind.TREE  # tree crowns are foliage overhead: no collision
+                if in_reach and solid:
+                    pspec.worldbody.add_geom(
+                        name=nm, type=mujoco.mjtGeom.mjGEOM_ELLIPSOID, size=[r, r, hh],
+                        pos=[x, y, gz + float(objs.crown_center_height_m[k])], contype=0, conaffinity=1,
+                        group=C.GROUP_PHYSICS_ONLY,
+                    )
                 spec.worldbody.add_geom(
-                    name=nm, type=mujoco.mjtGeom.mjGEOM_ELLIPSOID, size=[r, r, hh],
-                    pos=[x, y, gz + float(objs.crown_center_height_m[k])], contype=0,
-                    conaffinity=collide if solid else 0, group=C.GROUP_HIDDEN, material="obj_rgb",
+                    name=nm,
+                    type=mujoco.mjtGeom.mjGEOM_ELLIPSOID,
+                    size=[r, r, hh],
+                    pos=[x, y, gz + float(objs.crown_center_height_m[k])],
+                    contype=0,
+                    conaffinity=collide if solid else 0,
+                    group=C.GROUP_HIDDEN,
+                    material="obj_rgb",
                     rgba=[*(crown_rgb[k] / 255.0), 1.0],
                 )
                 obj_names.append(nm)
@@ -555,8 +655,18 @@ def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: Scene
                 rgba_ir.append([*(crown_ir[k] / 255.0), 1.0])
 
     model = spec.compile()
-    log.info("scene %s: %d tiles, %d object geoms, %d textures, hfield window %dx%d",
-             world.scenario.name, len(sw), len(obj_names), model.ntex, n, n)
+    physics_model = pspec.compile()
+    if physics_model.nq != model.nq or physics_model.nbody != model.nbody:
+        raise RuntimeError("the physics and render models must share the UGV's bodies and joints")
+    log.info(
+        "scene %s: %d tiles, %d object geoms, %d textures, hfield window %dx%d",
+        world.scenario.name,
+        len(sw),
+        len(obj_names),
+        model.ntex,
+        n,
+        n,
+    )
 
     def gid(name: str) -> int:
         return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
@@ -574,20 +684,37 @@ def build_scene(world: World, season: Season, time_of_day: TimeOfDay, cfg: Scene
     obj_ids = np.array([gid(nm) for nm in obj_names], dtype=np.intp)
     body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, C.TERRAIN_BODY)
     scene = Scene(
-        model=model, world=world, season=season, time_of_day=time_of_day, cfg=cfg,
-        tile_geom_ids=tile_ids, tile_far_geom_ids=tile_far_ids, tile_xy_map_m=centers.astype(np.float64), tile_radius_m=S / np.sqrt(2),
-        tile_tex_rgb=tile_tex_rgb, tile_tex_ir=tile_tex_ir,
+        model=model,
+        physics_model=physics_model,
+        world=world,
+        season=season,
+        time_of_day=time_of_day,
+        cfg=cfg,
+        tile_geom_ids=tile_ids,
+        tile_far_geom_ids=tile_far_ids,
+        tile_xy_map_m=centers.astype(np.float64),
+        tile_radius_m=S / np.sqrt(2),
+        tile_tex_rgb=tile_tex_rgb,
+        tile_tex_ir=tile_tex_ir,
         slot_tex_rgb=np.array([tid(a) for a, _ in slot_names], np.intp),
         slot_tex_ir=np.array([tid(b) for _, b in slot_names], np.intp),
         slot_mat_rgb=np.array([mid(a) for a, _ in slot_names], np.intp),
         slot_mat_ir=np.array([mid(b) for _, b in slot_names], np.intp),
-        tile_slot=np.full(len(sw), -1, np.intp), slot_tile=np.full(K, -1, np.intp),
+        tile_slot=np.full(len(sw), -1, np.intp),
+        slot_tile=np.full(K, -1, np.intp),
         slot_version=np.zeros(K, np.int64),
-        obj_geom_ids=obj_ids, obj_xy_map_m=np.asarray(obj_xy, np.float64).reshape(-1, 2),
-        obj_radius_m=np.asarray(obj_rad, np.float64), obj_rgba_rgb=np.asarray(rgba_rgb, np.float32).reshape(-1, 4),
-        obj_rgba_ir=np.asarray(rgba_ir, np.float32).reshape(-1, 4), obj_mat_rgb=mid("obj_rgb"),
-        obj_mat_ir=mid("obj_ir"), hfield_id=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_HFIELD, C.TERRAIN_HFIELD),
-        hfield_mocap_id=int(model.body_mocapid[body]), hfield_n=n, hfield_z0_m=z0, hfield_zrange_m=zrange,
+        obj_geom_ids=obj_ids,
+        obj_xy_map_m=np.asarray(obj_xy, np.float64).reshape(-1, 2),
+        obj_radius_m=np.asarray(obj_rad, np.float64),
+        obj_rgba_rgb=np.asarray(rgba_rgb, np.float32).reshape(-1, 4),
+        obj_rgba_ir=np.asarray(rgba_ir, np.float32).reshape(-1, 4),
+        obj_mat_rgb=mid("obj_rgb"),
+        obj_mat_ir=mid("obj_ir"),
+        hfield_id=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_HFIELD, C.TERRAIN_HFIELD),
+        hfield_mocap_id=int(model.body_mocapid[body]),
+        hfield_n=n,
+        hfield_z0_m=z0,
+        hfield_zrange_m=zrange,
         hfield_center_xy_m=np.array([np.inf, np.inf]),
     )
     scene._tile_tree = cKDTree(scene.tile_xy_map_m) if len(tile_ids) else None
