@@ -46,6 +46,7 @@ import numba
 import numpy as np
 
 from sim.scenario import LidarConfig
+from sim.sensors.noise import dropout_mask
 from sim.world.model import ObjectKind, World
 from simimap.types import LidarModel, LidarScan
 
@@ -815,7 +816,7 @@ class LidarSensor:
         r_flat, k_flat = true_range.reshape(-1), kind.reshape(-1)
         n = _count_returns(r_flat, k_flat, float(self.cfg.min_range_m))  # nearer: blind zone, no return
         noise = rng.standard_normal(n) * self.cfg.range_noise_std_m
-        lost = rng.random(n) < self.cfg.dropout
+        lost = ~dropout_mask(n, self.cfg.dropout, rng)
         pts, t_point, ring = _assemble_points(
             r_flat, k_flat, float(self.cfg.min_range_m), float(self.cfg.max_range_m), noise, lost,
             self._dirs_flat, t, self.cfg.beams)
