@@ -32,6 +32,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco (the real-BEV section simulates)
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -95,6 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--locations", type=int, default=6)
     ap.add_argument("--corridor-m", type=float, default=40.0)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--real-bev-frames", type=int, default=0, help="simulate this many frames per condition")
+    ap.add_argument("--real-bev-scene", default="smoke")
     ap.add_argument("--schedule-frames", type=int, default=12, help="frames of the schedule (cost) drive")
     ap.add_argument("--weights", default=None, help="weights .pt (default: the shipped ones)")
     ap.add_argument(
@@ -198,6 +201,20 @@ def main(argv: list[str] | None = None) -> int:
             "rgb_own_road_auc": float(np.mean(d["rgb_own"])),
         }
     results["bev_ms_per_frame"] = float(np.median(bev_ms))
+    if args.real_bev_frames > 0:
+        real = _real_bev(args.real_bev_scene, args.real_bev_frames, 10, bev_cfg, extractor)
+        tiles = [[], []]
+        for name, d in real.items():
+            if d["images"] is not None:
+                img, sim_img, _ = d.pop("images")
+                tiles[0].append(_label(img, f"real BEV {name}"))
+                tiles[1].append(_to_rgb_vis(sim_img))
+            else:
+                d.pop("images")
+        if tiles[0]:
+            fig = np.vstack([np.hstack(tiles[0]), np.hstack(tiles[1])])
+            cv2.imwrite(str(args.out / "fig8_real_bev.png"), cv2.cvtColor(fig, cv2.COLOR_RGB2BGR))
+        results["real_bev"] = {"scene": args.real_bev_scene, **real}
     results["load_average"] = os.getloadavg()[0]
     results["schedules"] = _schedules(world, route, cum, bev_cfg, extractor, disk, args.schedule_frames)
     results["bev_cfg"] = bev_cfg.model_dump(mode="json")
@@ -254,6 +271,61 @@ def _schedules(world, route, cum, bev_cfg, extractor, disk, n_frames: int) -> li
     return out
 
 
+def _real_bev(scene: str, n_frames: int, every: int, bev_cfg, extractor) -> dict:
+    """Real BEV images: the simulator drives `scene` for n_frames LiDAR periods per condition; BevBuilder
+    (simimap.bev) builds the BEV from the simulated LiDAR + cameras (RGB by day, IR at night) with the true
+    poses as odometry (this isolates the similarity stage from odometry drift); BevSimilarity runs on every
+    frame (prototypes carried along the drive); every `every`-th frame after the first 20 is scored against
+    the true trail mask resampled into the vehicle-aligned BEV, over its observed pixels."""
+    from sim.simulation import Simulation
+    from simimap.bev import BevBuilder, BevConfig
+    from simimap.similarity.bev_similarity import BevSimilarity, bev_px_to_odom
+    from simimap.types import Health, OdometryOutput, pose2_from_matrix
+
+    out: dict = {}
+    base = load_scenario(scene)
+    world = generate_world(base)
+    for name, season, tod, modality in BEV_CONDITIONS:
+        sc = base.with_overrides(**{"drive.season": season.value, "drive.time_of_day": tod.value})
+        sim = Simulation(sc, world=world)
+        builder = BevBuilder(sim.rig, BevConfig(modality=modality))
+        bs = BevSimilarity(bev_cfg, extractor)
+        prev, traj, aucs, aucs_rgb, shown = None, [], [], [], None
+        for k in range(n_frames):
+            if sim.done:
+                break
+            frame = sim.step_frame()
+            T = frame.truth.T_map_base
+            p = pose2_from_matrix(T)
+            delta = prev.between(p) if prev is not None else type(p)(0.0, 0.0, 0.0)
+            odom = OdometryOutput(frame.t_s, T, delta, np.eye(3) * 1e-6, Health.OK)
+            prev = p
+            traj.append([p.x_m, p.y_m])
+            bev = builder.update(frame, odom)
+            sim_img = bs.update(bev, np.asarray(traj))
+            if k >= 20 and (k - 20) % every == 0:
+                h, w = bev.observed.shape
+                cr = np.stack(np.meshgrid(np.arange(w), np.arange(h)), axis=-1).astype(np.float64)
+                xy = bev_px_to_odom(cr, bev.center_odom, bev.m_per_px, (h, w))  # odom = map here
+                canvas = MapCanvas.around(np.array([p.x_m, p.y_m]), 760, bev.m_per_px)
+                tm = trail_mask(world, canvas)
+                ij = np.rint(canvas.map_to_px(xy)).astype(int)
+                truth = tm[np.clip(ij[..., 1], 0, 759), np.clip(ij[..., 0], 0, 759)]
+                aucs.append(roc_auc(sim_img, truth, bev.observed))
+                own = _mean_colour_at(bev.pixels, polyline_pixels(bev.odom_to_px(np.asarray(traj)), 3.0))
+                aucs_rgb.append(roc_auc(_colour_score(bev.pixels, own), truth, bev.observed))
+                shown = (bev.pixels.copy(), sim_img, truth)
+        out[name] = {
+            "similarity_auc": float(np.mean(aucs)) if aucs else float("nan"),
+            "rgb_own_road_auc": float(np.mean(aucs_rgb)) if aucs_rgb else float("nan"),
+            "frames_scored": len(aucs),
+            "observed_fraction": float(bev.observed.mean()),
+            "images": shown,
+        }
+        log.info("real BEV %s: %s", name, {k: v for k, v in out[name].items() if k != "images"})
+    return out
+
+
 def _window(big: MapCanvas, small: MapCanvas) -> tuple[slice, slice]:
     c0, r0 = np.rint(big.map_to_px(np.array([small.x_min_m, small.y_max_m])) + 0.5).astype(int)
     if c0 < 0 or r0 < 0 or c0 + small.width_px > big.width_px or r0 + small.height_px > big.height_px:
@@ -299,6 +371,23 @@ def _table(r: dict) -> str:
             f"{d['cpu_ms_per_frame']:.0f} | {d['auc_mean']:.3f} | {d['auc_min']:.3f} |"
         )
     lines.append("")
+    if "real_bev" in r:
+        rb = r["real_bev"]
+        lines += [
+            "Real BEV images (simimap.bev.BevBuilder on simulated LiDAR + cameras, "
+            f"scene `{rb['scene']}`, true poses as odometry):",
+            "",
+            "| condition | similarity space | RGB: dist. to own road colour | frames scored | observed |",
+            "|---|---|---|---|---|",
+        ]
+        for name, d in rb.items():
+            if name == "scene":
+                continue
+            lines.append(
+                f"| {name} | {d['similarity_auc']:.3f} | {d['rgb_own_road_auc']:.3f} | "
+                f"{d['frames_scored']} | {d['observed_fraction']:.2f} |"
+            )
+        lines.append("")
     return "\n".join(lines)
 
 

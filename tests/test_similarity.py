@@ -67,6 +67,33 @@ def test_feature_extractor_any_size_and_scale():
     np.testing.assert_allclose(a[:, :, 40:], b[:, :, 40:], atol=1e-5)
 
 
+def test_fill_unobserved_and_masked_downscale():
+    from simimap.similarity.features import FeatureExtractor, fill_unobserved
+
+    img = np.zeros((20, 20, 3), np.uint8)
+    mask = np.zeros((20, 20), bool)
+    img[10, 10] = (200, 100, 50)
+    mask[10, 10] = True
+    out, grown = fill_unobserved(img, mask, 2)
+    assert grown.sum() == 25 and (out[8:13, 8:13] == (200, 100, 50)).all()
+    assert (out[~grown] == 0).all()
+    assert fill_unobserved(img, mask, 0)[0] is img
+    # half-res features of a half-observed uniform image equal those of the fully observed one (inside)
+    ex = FeatureExtractor()
+    rng = np.random.default_rng(1)
+    base = np.clip(120 + 20 * rng.standard_normal((64, 64, 3)), 0, 255).astype(np.uint8)
+    holes = base.copy()
+    m = np.ones((64, 64), bool)
+    m[:, ::2] = False  # every other column unobserved (black)
+    holes[~m] = 0
+    a = ex.features(base[:, 1::2].repeat(2, axis=1), None, scale=0.5)
+    b = ex.features(holes, m, scale=0.5)
+    naive = ex.features(holes, None, scale=0.5)  # black holes averaged in
+    inner = (slice(None), slice(8, -8), slice(8, -8))
+    err, err_naive = np.abs(a - b)[inner].max(), np.abs(a - naive)[inner].max()
+    assert err < 0.1 * err_naive, (err, err_naive)  # only uint8 rounding differences remain
+
+
 def test_shipped_weights_load_and_match_model_definition(tmp_path):
     import shutil
 

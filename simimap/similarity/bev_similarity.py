@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from simimap.similarity.config import BevSimilarityConfig
-from simimap.similarity.features import FeatureExtractor, resize_mask
+from simimap.similarity.features import FeatureExtractor, fill_unobserved, resize_mask
 from simimap.similarity.prototypes import (
     OnlinePrototypes,
     normalize_features,
@@ -113,9 +113,10 @@ class BevSimilarity:
 
     def _compute(self, bev: BevImage, trajectory_odom_xy: np.ndarray) -> np.ndarray:
         h, w = bev.observed.shape
-        feats = self.extractor.features(bev.pixels, bev.observed, scale=self.cfg.feature_scale)  # (F,h',w')
+        pixels, seen = fill_unobserved(bev.pixels, bev.observed, self.cfg.fill_holes_px)
+        feats = self.extractor.features(pixels, seen, scale=self.cfg.feature_scale)  # (F,h',w')
         fh, fw = feats.shape[1:]
-        valid = resize_mask(bev.observed, (fh, fw))
+        valid = resize_mask(seen, (fh, fw))
         feats = normalize_features(feats, valid, self.cfg.feature_norm)
         px = trajectory_pixels(
             bev, trajectory_odom_xy, self.cfg.footprint_half_width_m, self.cfg.min_trajectory_age_m

@@ -35,6 +35,9 @@ class BevSimilarityConfig(Config):
     footprint_half_width_m: float = Field(1.0, ge=0.0, le=5.0)  # lateral extent of the driven pixels
     # skip the newest metres of trajectory (that ground may not be observed yet)
     min_trajectory_age_m: float = Field(0.0, ge=0.0)
+    # fill unobserved pixels this close to observed ones before the network (sparse far field of a LiDAR BEV);
+    # the output is still 0 wherever bev.observed is False
+    fill_holes_px: int = Field(2, ge=0, le=20)
     prototypes: PrototypeConfig = PrototypeConfig()
 
 

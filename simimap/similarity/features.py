@@ -139,8 +139,16 @@ class FeatureExtractor:
         h0, w0 = image.shape[:2]
         h, w = scaled_shape((h0, w0), scale)
         if (h, w) != (h0, w0):
-            image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
-            mask = None if mask is None else resize_mask(mask, (h, w))
+            if mask is None:
+                image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
+            else:  # area average over observed pixels only (unobserved black must not darken the edges)
+                m = mask.astype(np.float32)
+                num = cv2.resize(
+                    image.astype(np.float32) * m[..., None], (w, h), interpolation=cv2.INTER_AREA
+                )
+                den = cv2.resize(m, (w, h), interpolation=cv2.INTER_AREA)
+                image = np.clip(num / np.maximum(den, 1e-6)[..., None] + 0.5, 0, 255).astype(np.uint8)
+                mask = resize_mask(mask, (h, w))
         x_t = torch.from_numpy(normalize_image(image, mask))[None]
         f = self.cfg.downsample_factor
         ph, pw = (-h) % f, (-w) % f
@@ -151,14 +159,31 @@ class FeatureExtractor:
         return np.ascontiguousarray(feats.numpy(), dtype=np.float32)
 
 
+def fill_unobserved(image: np.ndarray, mask: np.ndarray, radius_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """Fill unobserved pixels within `radius_px` of observed ones with the mean of the observed pixels in a
+    (2r+1)^2 box (normalized convolution): the sparse far field of a LiDAR BEV (single points with gaps)
+    becomes a surface the network can read. (H,W,3) uint8, (H,W) bool -> filled image, grown mask."""
+    if radius_px <= 0:
+        return image, mask
+    k = (2 * radius_px + 1, 2 * radius_px + 1)
+    m = mask.astype(np.float32)
+    num = cv2.boxFilter(image.astype(np.float32) * m[..., None], -1, k, normalize=False)
+    den = cv2.boxFilter(m, -1, k, normalize=False)
+    grown = den > 0
+    filled = np.clip(num / np.maximum(den, 1e-6)[..., None] + 0.5, 0, 255).astype(np.uint8)
+    out = np.where(mask[..., None], image, np.where(grown[..., None], filled, 0)).astype(np.uint8)
+    return out, grown
+
+
 def scaled_shape(shape_hw: tuple[int, int], scale: float) -> tuple[int, int]:
     """(H, W) -> (round(H*scale), round(W*scale)), at least 1."""
     return max(1, round(shape_hw[0] * scale)), max(1, round(shape_hw[1] * scale))
 
 
 def resize_mask(mask: np.ndarray, shape_hw: tuple[int, int]) -> np.ndarray:
-    """(H,W) bool -> (h,w) bool: a reduced pixel is valid when most of the area it covers is."""
+    """(H,W) bool -> (h,w) bool: a reduced pixel is valid when any of the area it covers is (its colour is
+    the mean over the observed part, see FeatureExtractor.features)."""
     if mask.shape == tuple(shape_hw):
         return mask
     m = cv2.resize(mask.astype(np.float32), (shape_hw[1], shape_hw[0]), interpolation=cv2.INTER_AREA)
-    return m > 0.5
+    return m > 1e-6
