@@ -18,6 +18,8 @@ from functools import cached_property
 import numpy as np
 from pyproj import CRS, Transformer
 
+from simimap.types import GnssFix, Pose2, wrap_angle
+
 
 @dataclass(frozen=True)
 class GeoFrame:
@@ -163,3 +165,11 @@ class GeoRaster:
     def __post_init__(self) -> None:
         if self.pixels.shape[:2] != self.canvas.shape:
             raise ValueError(f"raster shape {self.pixels.shape[:2]} does not match its canvas {self.canvas.shape}")
+
+
+def gnss_pose_map(fix: GnssFix, geo: GeoFrame) -> Pose2:
+    """A GNSS/INS fix as a map-frame pose: position projected to UTM, and the ENU (true-north) heading turned
+    into a map (grid) yaw by adding the meridian convergence at that point."""
+    xy = geo.lonlat_to_map(np.array([[fix.lon_deg, fix.lat_deg]]))
+    yaw = fix.yaw_enu_rad + float(geo.grid_convergence_rad(xy)[0])
+    return Pose2(float(xy[0, 0]), float(xy[0, 1]), float(wrap_angle(yaw)))

@@ -1,0 +1,194 @@
+"""One localization experiment over a frame stream, and its results directory (the CLI/metrics.json contract).
+
+Library code (no simulator): the CLI feeds it simulated frames or a recorded log. Writes, per method:
+metrics.json, estimate.tum, groundtruth.tum, odometry.tum, trajectory.png, config.toml.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from simimap.methods import MapPrior
+from simimap.metrics import localization_metrics
+from simimap.pipeline import Localizer, PipelineConfig, RunRecord
+from simimap.trajectory import plot_trajectories, write_tum
+from simimap.types import Frame, Pose2, SensorRig, TruthState, pose2_from_matrix
+
+log = logging.getLogger(__name__)
+
+SUMMARY_COLUMNS = (
+    ("method", "{}"),
+    ("distance_m", "{:.0f}"),
+    ("ate_m", "{:.2f}"),
+    ("lpe_m", "{:.2f}"),
+    ("cross_track_abs_mean_m", "{:.2f}"),
+    ("along_track_abs_mean_m", "{:.2f}"),
+    ("yaw_abs_mean_deg", "{:.2f}"),
+    ("p95_error_m", "{:.2f}"),
+    ("within_3m", "{:.2f}"),
+    ("diverged", "{}"),
+    ("realtime_factor", "{:.2f}"),
+)
+
+
+@dataclass(frozen=True)
+class MethodResult:
+    method: str
+    metrics: dict[str, Any]
+    out_dir: Path
+
+
+def truth_xy_yaw(truth: Sequence[TruthState]) -> np.ndarray:
+    """(N,3) [x_m, y_m, yaw_rad] of truth states."""
+    return np.array([pose2_from_matrix(s.T_map_base).as_array() for s in truth])
+
+
+def odometry_in_map(record: RunRecord, init_pose_map: Pose2) -> np.ndarray:
+    """(N,3) the raw odometry trajectory anchored at the initial pose (the plot's 'odometry' curve)."""
+    out = []
+    T0_inv = np.linalg.inv(record.odometry_T[0]) if record.odometry_T else None
+    for T in record.odometry_T:
+        rel = pose2_from_matrix(T0_inv @ T)
+        out.append(init_pose_map.compose(rel).as_array())
+    return np.array(out).reshape(-1, 3)
+
+
+def write_results(
+    out_dir: Path,
+    record: RunRecord,
+    method: str,
+    scene: str,
+    gt_xy_yaw: np.ndarray,
+    gt_z_m: np.ndarray | None,
+    init_pose_map: Pose2,
+    config: dict[str, Any],
+    extra_metrics: dict[str, Any] | None = None,
+    route_xy: np.ndarray | None = None,
+) -> MethodResult:
+    """Score one method against ground truth and write its results directory."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    est = np.array([e.pose.as_array() for e in record.estimates[method]])
+    t = np.asarray(record.t_s)
+    metrics: dict[str, Any] = {"method": method, "scene": scene}
+    metrics.update(localization_metrics(t, est, gt_xy_yaw))
+    shared = record.stage_s["shared"]
+    own = record.stage_s[method]
+    stages = {k: v for k, v in shared.items() if method != "odometry" or k == "odometry"}
+    stages.update({k: v for k, v in own.items() if k != "method"})
+    stages[f"{method}_total"] = own.get("method", 0.0)
+    wall_s = sum(v for k, v in shared.items() if k in stages) + own.get("method", 0.0)
+    n = max(record.frames, 1)
+    metrics["wall_s"] = float(wall_s)
+    metrics["realtime_factor"] = float(record.sim_time_s - record.t_s[0]) / wall_s if wall_s > 0 else float("inf")
+    metrics["stage_ms"] = {k: 1000.0 * v / n for k, v in stages.items()}
+    metrics["health_fraction"] = {
+        h: float(np.mean([e.health.value == h for e in record.estimates[method]])) for h in ("ok", "degraded", "lost")
+    }
+    if extra_metrics:
+        metrics.update(extra_metrics)
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=False) + "\n")
+    odo = odometry_in_map(record, init_pose_map)
+    z = 0.0 if gt_z_m is None else gt_z_m
+    write_tum(out_dir / "estimate.tum", t, est, z)
+    write_tum(out_dir / "groundtruth.tum", t, gt_xy_yaw, z)
+    write_tum(out_dir / "odometry.tum", t, odo, z)
+    plot_trajectories(
+        out_dir / "trajectory.png", truth_xy=gt_xy_yaw[:, :2], odometry_xy=odo[:, :2],
+        estimates_xy={method: est[:, :2]}, route_xy=route_xy, title=f"{scene}: {method}",
+    )
+    (out_dir / "config.toml").write_text(tomli_w.dumps(_toml_safe(config)))
+    return MethodResult(method, metrics, out_dir)
+
+
+def _toml_safe(obj: Any) -> Any:
+    """TOML has no null: drop None values (they mean 'default')."""
+    if isinstance(obj, dict):
+        return {str(k): _toml_safe(v) for k, v in obj.items() if v is not None}
+    if isinstance(obj, list | tuple):
+        return [_toml_safe(v) for v in obj if v is not None]
+    return obj
+
+
+def summary_table(results: Sequence[MethodResult], header: str = "") -> str:
+    """A fixed-width table of the main metrics, one row per method."""
+    names = [c for c, _ in SUMMARY_COLUMNS]
+    rows = [[fmt.format(r.metrics[c]) for c, fmt in SUMMARY_COLUMNS] for r in results]
+    widths = [max(len(n), *(len(row[i]) for row in rows)) for i, n in enumerate(names)]
+    lines = [header] if header else []
+    lines.append("  ".join(n.ljust(w) for n, w in zip(names, widths, strict=True)))
+    lines.append("  ".join("-" * w for w in widths))
+    lines += ["  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)) for row in rows]
+    return "\n".join(lines)
+
+
+def localize(
+    frames: Iterable[Frame],
+    rig: SensorRig,
+    prior: MapPrior,
+    methods: Sequence[str],
+    cfg: PipelineConfig,
+    init_pose_map: Pose2,
+    t0_s: float,
+    progress_total: int | None = None,
+    progress: bool = False,
+    on_frame=None,
+) -> Localizer:
+    """Run every method over the stream; returns the Localizer (its .record holds everything)."""
+    from tqdm import tqdm
+
+    loc = Localizer(rig, prior, methods, cfg, init_pose_map, t0_s)
+    t0 = time.perf_counter()
+    for frame in tqdm(frames, total=progress_total, disable=not progress, unit="frame", desc="localize"):
+        estimates = loc.step(frame)
+        if loc.record.frames % 100 == 0:
+            log.info("frame %d, t=%.1f s, %.2f s wall per frame so far", loc.record.frames, frame.t_s,
+                     (time.perf_counter() - t0) / loc.record.frames)
+        if on_frame is not None:
+            on_frame(frame, loc, estimates)
+    log.info("localized %d frames in %.1f s", loc.record.frames, time.perf_counter() - t0)
+    if loc.record.frames == 0:
+        raise ValueError("the frame stream was empty: nothing to localize")
+    return loc
+
+
+def write_all(
+    out_dir: Path,
+    loc: Localizer,
+    scene: str,
+    gt_xy_yaw: np.ndarray,
+    gt_z_m: np.ndarray | None,
+    init_pose_map: Pose2,
+    config: dict[str, Any],
+    extra_metrics: dict[str, Any] | None = None,
+    route_xy: np.ndarray | None = None,
+) -> list[MethodResult]:
+    """One results directory per method: DIR itself for a single method, DIR/<method>/ for several."""
+    names = list(loc.methods)
+    results = []
+    for name in names:
+        d = out_dir if len(names) == 1 else out_dir / name
+        results.append(
+            write_results(
+                d, loc.record, name, scene, gt_xy_yaw, gt_z_m, init_pose_map, config, extra_metrics, route_xy
+            )
+        )
+    if len(names) > 1:
+        plot_trajectories(
+            out_dir / "trajectory.png", truth_xy=gt_xy_yaw[:, :2], route_xy=route_xy,
+            odometry_xy=odometry_in_map(loc.record, init_pose_map)[:, :2],
+            estimates_xy={
+                n: np.array([e.pose.as_array()[:2] for e in loc.record.estimates[n]]) for n in names if n != "odometry"
+            },
+            title=scene,
+        )
+        (out_dir / "comparison.json").write_text(json.dumps([r.metrics for r in results], indent=2) + "\n")
+    return results

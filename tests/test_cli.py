@@ -1,0 +1,89 @@
+"""The CLI contract: one-line errors and non-zero exits on bad input, and the smoke scenario end to end."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+METRIC_KEYS = {
+    "method", "scene", "distance_m", "frames", "ate_m", "lpe_m", "cross_track_abs_mean_m", "along_track_abs_mean_m",
+    "yaw_abs_mean_deg", "p95_error_m", "max_error_m", "within_1m", "within_3m", "within_5m", "diverged", "wall_s",
+    "realtime_factor", "stage_ms",
+}
+
+
+def simimap(*args: str, cwd: Path = ROOT, timeout: float = 900) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "simimap.cli", *args], capture_output=True, text=True, cwd=cwd, timeout=timeout,
+        env={**__import__("os").environ, "MUJOCO_GL": "egl"},
+    )
+
+
+def _one_line_error(proc: subprocess.CompletedProcess) -> str:
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    return lines[0]
+
+
+def test_missing_scene_is_a_one_line_error(tmp_path):
+    msg = _one_line_error(simimap("run", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")))
+    assert "nope.toml" in msg and "no such scenario" in msg
+
+
+def test_invalid_scene_names_file_and_key(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\n[drive]\nspeed_m_s = -3\n')
+    msg = _one_line_error(simimap("world", str(bad), "--out", str(tmp_path / "o")))
+    assert "bad.toml" in msg and "drive.speed_m_s" in msg
+
+
+def test_non_empty_out_dir_is_refused_and_kept(tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "keep.txt").write_text("precious")
+    msg = _one_line_error(simimap("run", "smoke", "--out", str(out)))
+    assert "--force" in msg
+    assert (out / "keep.txt").read_text() == "precious"
+
+
+def test_unknown_method_is_rejected(tmp_path):
+    proc = simimap("run", "smoke", "--method", "magic", "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2 and "magic" in proc.stderr
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("smoke") / "run"
+    proc = simimap("run", "smoke", "--method", "all", "--out", str(out), "--cache-dir", str(out.parent / "cache"))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out, proc
+
+
+def test_smoke_run_writes_the_output_contract(smoke_run):
+    out, proc = smoke_run
+    assert "simimappose" in proc.stdout and "ate_m" in proc.stdout
+    for method in ("simimappose", "colormappose", "odometry"):
+        d = out / method
+        for name in ("metrics.json", "estimate.tum", "groundtruth.tum", "odometry.tum", "trajectory.png",
+                     "config.toml"):
+            assert (d / name).is_file(), f"{d / name} missing"
+        metrics = json.loads((d / "metrics.json").read_text())
+        assert METRIC_KEYS <= set(metrics), METRIC_KEYS - set(metrics)
+        assert metrics["method"] == method and metrics["scene"] == "smoke"
+        rows = (d / "estimate.tum").read_text().strip().splitlines()
+        assert len(rows) == metrics["frames"] and len(rows[0].split()) == 8
+
+
+def test_smoke_run_localizes(smoke_run):
+    """Honest bounds for 150 m: the paper-level accuracy target is for `default` (benchmarks); here the
+    matching methods must at least stay on the trail and not diverge, starting 3 m off."""
+    out, _ = smoke_run
+    simi = json.loads((out / "simimappose" / "metrics.json").read_text())
+    assert 100 <= simi["distance_m"] <= 200
+    assert not simi["diverged"]
+    assert simi["ate_m"] < 3.0, simi
+    assert simi["lpe_m"] < 1.5, simi
