@@ -20,9 +20,9 @@ log = logging.getLogger(__name__)
 
 
 class FollowerConfig(Config):
-    lookahead_min_m: float = 4.0
-    lookahead_s: float = 0.9  # look-ahead time: L_d = clip(lookahead_s * v, min, max)
-    lookahead_max_m: float = 12.0
+    lookahead_min_m: float = 5.0
+    lookahead_s: float = 1.4  # look-ahead time: L_d = clip(lookahead_s * v, min, max)
+    lookahead_max_m: float = 15.0
     lateral_accel_max_m_s2: float = 1.6  # speed limit in bends: v <= sqrt(a_lat / curvature)
     decel_m_s2: float = 1.0  # planned deceleration (bends ahead, stop at the goal)
     min_speed_m_s: float = 1.5

@@ -12,8 +12,8 @@ kinematics recorded at the physics substeps:
 - GNSS at its rate from the true base pose (`sim.sensors.gnss.GnssModel`), cameras at theirs
   (`sim.sensors.camera.CameraRig`), skipped if `sensors.cameras_enabled` is False.
 
-All randomness comes from numpy Generators spawned from the seed (one per sensor), so the same scenario and
-seed give the same frames. The vehicle is driven by the pure-pursuit route follower unless a command
+All randomness comes from numpy Generators spawned from the seed (one per sensor, one for the steering's
+imperfections, sim.ugv.drive), so the same scenario and seed give the same frames. The vehicle is driven by the pure-pursuit route follower unless a command
 (steer_rad, speed_m_s) is passed. The run is `done` when the route end is reached, the scenario's duration is
 over, or the vehicle is stuck or rolled over (`failure` says which; stepping a done simulation raises).
 """
@@ -146,7 +146,7 @@ class Simulation:
 
         seed = self.scenario.seed if seed is None else int(seed)
         ss = np.random.SeedSequence(seed)
-        lidar_ss, imu_ss, gnss_ss = ss.spawn(3)
+        lidar_ss, imu_ss, gnss_ss, drive_ss = ss.spawn(4)
         self._rng_lidar = np.random.default_rng(lidar_ss)
         self._rng_gnss = np.random.default_rng(gnss_ss)
         self.imu = ImuModel(self.scenario.sensors.imu, np.random.default_rng(imu_ss))
@@ -168,7 +168,7 @@ class Simulation:
         d.qpos[3:7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
         d.qvel[:] = 0.0
         mujoco.mj_forward(m, d)
-        self.drive.reset()
+        self.drive.reset(np.random.default_rng(drive_ss))
         # settle with brakes on, before the clock starts
         n_settle = int(round(self.cfg.settle_s / self.dt))
         for _ in range(n_settle):

@@ -70,7 +70,7 @@ def test_same_seed_same_frames(world):
         np.testing.assert_array_equal(x.truth.T_map_base, y.truth.T_map_base)
         assert x.gnss == y.gnss
     assert not np.array_equal(fa[-1].imu.gyro_rad_s, fb[-1].imu.gyro_rad_s)  # other seed, other noise
-    np.testing.assert_array_equal(fa[-1].truth.T_map_base, fb[-1].truth.T_map_base)  # same physics
+    assert not np.array_equal(fa[-1].scan.points_lidar_m, fb[-1].scan.points_lidar_m)
 
 
 def test_lidar_points_lie_on_the_terrain(world):

@@ -76,7 +76,8 @@ def test_vehicle_follows_route_upright(drive_run):
     sim, world, _, cross, tilt, speed = drive_run
     assert sim.done and sim.failure is None, sim.failure
     assert sim.progress_m > sim.follower.length_m - 2.0
-    assert np.mean(np.abs(cross)) < 0.4, np.mean(np.abs(cross))
+    # a realistic tracking error: centimetres to tens of centimetres, never off the trail
+    assert 0.02 < np.mean(np.abs(cross)) < 0.4, np.mean(np.abs(cross))
     assert np.max(np.abs(cross)) < 1.2
     assert np.max(tilt) < 15.0
     # it reaches the cruise speed and does not overshoot it much

@@ -4,6 +4,12 @@ The vehicle's own controllers, as on a real drive-by-wire platform: the steering
 front wheel is turned into left/right knuckle angles by Ackermann geometry, and the commanded speed into four
 wheel-speed set points (each wheel's own turning radius) corrected by a PI cruise loop on the measured
 forward speed (wheels slip on dirt and slopes).
+
+Real steering is not perfect, and that is what gives a route follower its tracking error of tens of
+centimetres: the steering actuator follows its set point with a lag (`steer_lag_s`) and the wheels' actual
+angle carries a slowly wandering offset (alignment error, play, tyre side slip on a cambered trail), modelled
+as an Ornstein-Uhlenbeck process (std `steer_offset_std_rad`, correlation time `steer_offset_tau_s`) drawn
+from the Generator given at reset.
 """
 
 from __future__ import annotations
@@ -56,6 +62,9 @@ class UgvDrive:
     i_limit_m_s = 2.0
     accel_m_s2 = 1.2  # set-point ramp: comfortable off-road acceleration / braking
     brake_m_s2 = 2.5
+    steer_lag_s = 0.15  # first-order lag of the steering actuator
+    steer_offset_std_rad = float(np.deg2rad(0.8))
+    steer_offset_tau_s = 20.0
 
     def __init__(self, model: mujoco.MjModel) -> None:
         self.geometry = UgvGeometry.from_model(model)
@@ -71,10 +80,17 @@ class UgvDrive:
         self._base = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, C.BASE_BODY)
         self._integral = 0.0
         self._v_ref = 0.0
+        self._steer_state = 0.0
+        self._offset = 0.0
+        self._rng: np.random.Generator | None = None
 
-    def reset(self) -> None:
+    def reset(self, rng: np.random.Generator | None = None) -> None:
+        """Zero the controller states; rng draws the steering offset (None: ideal steering, no offset)."""
         self._integral = 0.0
         self._v_ref = 0.0
+        self._steer_state = 0.0
+        self._rng = rng
+        self._offset = float(rng.standard_normal() * self.steer_offset_std_rad) if rng is not None else 0.0
 
     def forward_speed(self, data: mujoco.MjData) -> float:
         """Speed of the base origin along the base x axis (m/s); the free joint's qvel[0:3] is its linear
@@ -84,7 +100,13 @@ class UgvDrive:
 
     def apply(self, data: mujoco.MjData, steer_rad: float, speed_m_s: float, dt_s: float) -> None:
         g = self.geometry
-        delta = float(np.clip(steer_rad, -g.max_steer_rad, g.max_steer_rad))
+        a = min(dt_s / self.steer_lag_s, 1.0)
+        self._steer_state += a * (float(steer_rad) - self._steer_state)
+        if self._rng is not None:  # exact OU discretisation
+            phi = np.exp(-dt_s / self.steer_offset_tau_s)
+            self._offset = phi * self._offset + self.steer_offset_std_rad * np.sqrt(1 - phi**2) * float(
+                self._rng.standard_normal())
+        delta = float(np.clip(self._steer_state + self._offset, -g.max_steer_rad, g.max_steer_rad))
         # Ackermann: both front wheels point at the same turning centre on the rear axle line.
         if abs(delta) < 1e-4:
             left = right = delta
