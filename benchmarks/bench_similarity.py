@@ -271,12 +271,13 @@ def _schedules(world, route, cum, bev_cfg, extractor, disk, n_frames: int) -> li
     return out
 
 
-def _real_bev(scene: str, n_frames: int, every: int, bev_cfg, extractor) -> dict:
+def _real_bev(scene: str, n_frames: int, every: int, bev_cfg, extractor, score_from: int = 50) -> dict:
     """Real BEV images: the simulator drives `scene` for n_frames LiDAR periods per condition; BevBuilder
     (simimap.bev) builds the BEV from the simulated LiDAR + cameras (RGB by day, IR at night) with the true
     poses as odometry (this isolates the similarity stage from odometry drift); BevSimilarity runs on every
-    frame (prototypes carried along the drive); every `every`-th frame after the first 20 is scored against
-    the true trail mask resampled into the vehicle-aligned BEV, over its observed pixels."""
+    frame (prototypes carried along the drive); every `every`-th frame from `score_from` on (the BEV needs a
+    few seconds of driving to fill) is scored against the true trail mask resampled into the vehicle-aligned
+    BEV, over its observed pixels."""
     from sim.simulation import Simulation
     from simimap.bev import BevBuilder, BevConfig
     from simimap.similarity.bev_similarity import BevSimilarity, bev_px_to_odom
@@ -303,7 +304,7 @@ def _real_bev(scene: str, n_frames: int, every: int, bev_cfg, extractor) -> dict
             traj.append([p.x_m, p.y_m])
             bev = builder.update(frame, odom)
             sim_img = bs.update(bev, np.asarray(traj))
-            if k >= 20 and (k - 20) % every == 0:
+            if k >= score_from and (k - score_from) % every == 0:
                 h, w = bev.observed.shape
                 cr = np.stack(np.meshgrid(np.arange(w), np.arange(h)), axis=-1).astype(np.float64)
                 xy = bev_px_to_odom(cr, bev.center_odom, bev.m_per_px, (h, w))  # odom = map here

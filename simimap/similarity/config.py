@@ -28,10 +28,10 @@ class BevSimilarityConfig(Config):
 
     weights_path: str | None = None  # None: the shipped weights
     feature_scale: float = Field(0.5, gt=0.05, le=1.0)  # run the U-Net on the BEV resized by this factor
-    feature_every_n_frames: int = Field(1, ge=1, le=100)
-    feature_norm: FeatureNorm = (
-        "standardize"  # per-image feature normalization (prototypes.normalize_features)
-    )
+    # network on every n-th frame, the last similarity warped in between (benchmarks/bench_similarity.py:
+    # n=2 costs no AUC on a 5 m/s drive at 10 Hz and halves the cost)
+    feature_every_n_frames: int = Field(2, ge=1, le=100)
+    feature_norm: FeatureNorm = "standardize"  # per-image normalization (prototypes.normalize_features)
     footprint_half_width_m: float = Field(1.0, ge=0.0, le=5.0)  # lateral extent of the driven pixels
     # skip the newest metres of trajectory (that ground may not be observed yet)
     min_trajectory_age_m: float = Field(0.0, ge=0.0)
