@@ -28,7 +28,6 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from sim.scenario import load_scenario  # noqa: E402
-from sim.ugv import constants as C  # noqa: E402
 
 
 def _timed(fn, n: int) -> tuple[float, float]:
@@ -72,8 +71,12 @@ def bench_scene(scene_name: str, frames: int) -> list[tuple[str, str]]:
     tc = np.linspace(0.0, 0.1, sc.sensors.lidar.azimuth_steps)
     rng = np.random.default_rng(0)
     w, c = _timed(lambda: sim.lidar.scan(T, tc, rng), 3)
-    rows.append((f"LiDAR scan {sc.sensors.lidar.beams}x{sc.sensors.lidar.azimuth_steps} ms (wall / CPU)",
-                 f"{w:.1f} / {c:.1f}"))
+    rows.append(
+        (
+            f"LiDAR scan {sc.sensors.lidar.beams}x{sc.sensors.lidar.azimuth_steps} ms (wall / CPU)",
+            f"{w:.1f} / {c:.1f}",
+        )
+    )
     # physics only: steps + drive controller
     m = sim.model
     n = int(round(2.0 / m.opt.timestep))
@@ -84,7 +87,9 @@ def bench_scene(scene_name: str, frames: int) -> list[tuple[str, str]]:
             mujoco.mj_step(m, d)
 
     w, c = _timed(physics, 1)
-    rows.append((f"physics ms per simulated s (dt {m.opt.timestep * 1e3:.2f} ms)", f"{w / 2:.1f} / {c / 2:.1f}"))
+    rows.append(
+        (f"physics ms per simulated s (dt {m.opt.timestep * 1e3:.2f} ms)", f"{w / 2:.1f} / {c / 2:.1f}")
+    )
     # whole simulation, default sensors
     sim.reset(0)
     t, c0 = time.perf_counter(), time.process_time()
@@ -93,8 +98,12 @@ def bench_scene(scene_name: str, frames: int) -> list[tuple[str, str]]:
             break
         sim.step_frame()
     wall, cpu = time.perf_counter() - t, time.process_time() - c0
-    rows.append((f"whole simulation ms per frame ({frames} frames, wall / CPU)",
-                 f"{wall / frames * 1e3:.0f} / {cpu / frames * 1e3:.0f}"))
+    rows.append(
+        (
+            f"whole simulation ms per frame ({frames} frames, wall / CPU)",
+            f"{wall / frames * 1e3:.0f} / {cpu / frames * 1e3:.0f}",
+        )
+    )
     rows.append(("real-time factor (sim s / wall s)  [target >= 1.0]", f"{sim.t_s / wall:.2f}"))
     sim.cameras.close()
     return rows
@@ -105,13 +114,18 @@ def bench_far(scene_name: str = "paper_10km") -> list[tuple[str, str]]:
     from sim.world.build import build_scene
     from sim.world.generate import generate_world
 
-    sc = load_scenario(scene_name).with_overrides(**{"sensors.camera.width_px": 640,
-                                                     "sensors.camera.height_px": 480})
+    sc = load_scenario(scene_name).with_overrides(
+        **{"sensors.camera.width_px": 640, "sensors.camera.height_px": 480}
+    )
     t = time.perf_counter()
     world = generate_world(sc)
     scene = build_scene(world, sc.drive.season, sc.drive.time_of_day)
-    rows = [(f"{scene_name}: world + scene build (s), tiles, geoms",
-             f"{time.perf_counter() - t:.0f}, {len(scene.tile_geom_ids)}, {scene.model.ngeom}")]
+    rows = [
+        (
+            f"{scene_name}: world + scene build (s), tiles, geoms",
+            f"{time.perf_counter() - t:.0f}, {len(scene.tile_geom_ids)}, {scene.model.ngeom}",
+        )
+    ]
     data = mujoco.MjData(scene.model)
     rig = CameraRig(scene, sc.sensors.camera, names=("rgb_front",))
     route = world.route_xy_map_m
@@ -120,8 +134,12 @@ def bench_far(scene_name: str = "paper_10km") -> list[tuple[str, str]]:
         d = route[i + 5] - route[i]
         _place(scene, data, route[i], float(np.arctan2(d[1], d[0])))
         out[label] = _timed(lambda: rig.render_one(data, "rgb_front"), 8)
-        rows.append((f"{scene_name} rgb_front 640x480 near the {label} ms (wall / CPU)",
-                     f"{out[label][0]:.1f} / {out[label][1]:.1f}"))
+        rows.append(
+            (
+                f"{scene_name} rgb_front 640x480 near the {label} ms (wall / CPU)",
+                f"{out[label][0]:.1f} / {out[label][1]:.1f}",
+            )
+        )
     ratio = out["far end"][1] / out["start"][1]
     rows.append(("far / start CPU render time  [must be within 0.8-1.2]", f"{ratio:.2f}"))
     rig.close()
@@ -134,7 +152,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=50)
     ap.add_argument("--no-far", action="store_true", help="skip the paper_10km near/far render test")
     args = ap.parse_args()
-    rows = [("CPU cores (os.cpu_count) / load average (1 min)", f"{os.cpu_count()} / {os.getloadavg()[0]:.1f}")]
+    rows = [
+        ("CPU cores (os.cpu_count) / load average (1 min)", f"{os.cpu_count()} / {os.getloadavg()[0]:.1f}")
+    ]
     rows += bench_scene(args.scene, args.frames)
     if not args.no_far:
         rows += bench_far()

@@ -1,4 +1,5 @@
-"""Drive paper_10km (or another scene) to its end with the route follower: distance, tracking error, wall time.
+"""Drive paper_10km (or another scene) to its end with the route follower: distance, tracking error, wall
+time.
 
     python benchmarks/drive_10km.py                   # paper_10km, cameras off, tiny LiDAR (vehicle only)
     python benchmarks/drive_10km.py --scene default --full-sensors
@@ -38,8 +39,9 @@ def main() -> None:
 
     sc = load_scenario(args.scene)
     if not args.full_sensors:
-        sc = sc.with_overrides(**{"sensors.cameras_enabled": False, "sensors.lidar.beams": 4,
-                                  "sensors.lidar.azimuth_steps": 64})
+        sc = sc.with_overrides(
+            **{"sensors.cameras_enabled": False, "sensors.lidar.beams": 4, "sensors.lidar.azimuth_steps": 64}
+        )
     t0 = time.perf_counter()
     world = generate_world(sc)
     sim = Simulation(sc, world=world, seed=args.seed)
@@ -56,8 +58,11 @@ def main() -> None:
         tilt.append(float(np.degrees(np.arccos(np.clip(f.truth.T_map_base[2, 2], -1, 1)))))
         if time.perf_counter() - last_report > 30:
             last_report = time.perf_counter()
-            print(f"  {sim.progress_m:7.0f} m of {sim.follower.length_m:.0f} m, t = {sim.t_s:6.0f} s, "
-                  f"|cross| mean {np.mean(np.abs(cross)):.2f} m", flush=True)
+            print(
+                f"  {sim.progress_m:7.0f} m of {sim.follower.length_m:.0f} m, t = {sim.t_s:6.0f} s, "
+                f"|cross| mean {np.mean(np.abs(cross)):.2f} m",
+                flush=True,
+            )
     wall = time.perf_counter() - t1
     cross_a = np.abs(np.array(cross))
     rows = [
@@ -66,8 +71,10 @@ def main() -> None:
         ("route length (m)", f"{sim.follower.length_m:.0f}"),
         ("distance driven along the route (m)", f"{sim.progress_m:.0f}"),
         ("simulated time (s)", f"{sim.t_s:.0f}"),
-        ("mean / p95 / max |cross-track error| (m)",
-         f"{cross_a.mean():.2f} / {np.percentile(cross_a, 95):.2f} / {cross_a.max():.2f}"),
+        (
+            "mean / p95 / max |cross-track error| (m)",
+            f"{cross_a.mean():.2f} / {np.percentile(cross_a, 95):.2f} / {cross_a.max():.2f}",
+        ),
         ("mean speed (m/s)", f"{np.mean(speed):.2f}"),
         ("max tilt (deg)", f"{np.max(tilt):.1f}"),
         ("build time (s)", f"{build_s:.0f}"),

@@ -1,10 +1,10 @@
 """Pure-pursuit route follower: drives the planned route (world.route_xy_map_m) at the scenario's speed.
 
 Pure pursuit (Coulter, "Implementation of the Pure Pursuit Path Tracking Algorithm", CMU-RI-TR-92-01, 1992):
-from the rear axle, aim at the route point a look-ahead distance L_d ahead and steer the bicycle model onto the
-circular arc through it: delta = atan(2 * wheelbase * sin(alpha) / L_d), alpha = bearing of that point in the
-vehicle frame. L_d grows with speed. The speed set point is the scenario's cruise speed, lowered ahead of bends
-(lateral acceleration limit) and ramped down to stop at the goal.
+from the rear axle, aim at the route point a look-ahead distance L_d ahead and steer the bicycle model onto
+the circular arc through it: delta = atan(2 * wheelbase * sin(alpha) / L_d), alpha = bearing of that point
+in the vehicle frame. L_d grows with speed. The speed set point is the scenario's cruise speed, lowered
+ahead of bends (lateral acceleration limit) and ramped down to stop at the goal.
 """
 
 from __future__ import annotations
@@ -42,8 +42,15 @@ class FollowerOutput:
 class RouteFollower:
     """Pure pursuit on a polyline (N,2) map-frame route; stateful (progress along the route)."""
 
-    def __init__(self, route_xy_map_m: np.ndarray, cruise_speed_m_s: float, wheelbase_m: float,
-                 rear_axle_x_m: float, max_steer_rad: float, cfg: FollowerConfig | None = None) -> None:
+    def __init__(
+        self,
+        route_xy_map_m: np.ndarray,
+        cruise_speed_m_s: float,
+        wheelbase_m: float,
+        rear_axle_x_m: float,
+        max_steer_rad: float,
+        cfg: FollowerConfig | None = None,
+    ) -> None:
         route = np.asarray(route_xy_map_m, dtype=np.float64)
         if route.ndim != 2 or route.shape[1] != 2 or len(route) < 2:
             raise ValueError(f"route must be an (N>=2, 2) polyline, got shape {route.shape}")
@@ -111,12 +118,14 @@ class RouteFollower:
         target = self.point_at(target_s)
         if target_s > self.length_m:
             target = target + (target_s - self.length_m) * np.array(
-                [np.cos(self.heading_at(self.length_m)), np.sin(self.heading_at(self.length_m))])
+                [np.cos(self.heading_at(self.length_m)), np.sin(self.heading_at(self.length_m))]
+            )
         d = target - rear
         alpha = np.arctan2(d[1], d[0]) - yaw_rad
         dist = max(float(np.hypot(*d)), 1e-3)
-        steer = float(np.clip(np.arctan2(2.0 * self.wheelbase * np.sin(alpha), dist), -self.max_steer,
-                              self.max_steer))
+        steer = float(
+            np.clip(np.arctan2(2.0 * self.wheelbase * np.sin(alpha), dist), -self.max_steer, self.max_steer)
+        )
         # speed: bends ahead within the braking distance, and the goal
         horizon = self.cruise**2 / (2 * cfg.decel_m_s2) + 10.0
         ks = (self._kappa_s >= self.progress_m - 3.0) & (self._kappa_s <= self.progress_m + horizon)

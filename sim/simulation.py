@@ -13,9 +13,10 @@ kinematics recorded at the physics substeps:
   (`sim.sensors.camera.CameraRig`), skipped if `sensors.cameras_enabled` is False.
 
 All randomness comes from numpy Generators spawned from the seed (one per sensor, one for the steering's
-imperfections, sim.ugv.drive), so the same scenario and seed give the same frames. The vehicle is driven by the pure-pursuit route follower unless a command
-(steer_rad, speed_m_s) is passed. The run is `done` when the route end is reached, the scenario's duration is
-over, or the vehicle is stuck or rolled over (`failure` says which; stepping a done simulation raises).
+imperfections, sim.ugv.drive), so the same scenario and seed give the same frames. The vehicle is driven by
+the pure-pursuit route follower unless a command (steer_rad, speed_m_s) is passed. The run is `done` when
+the route end is reached, the scenario's duration is over, or the vehicle is stuck or rolled over (`failure`
+says which; stepping a done simulation raises).
 """
 
 from __future__ import annotations
@@ -59,8 +60,14 @@ class Simulation:
     seed: sensor-noise seed (default: scenario.seed).
     """
 
-    def __init__(self, scenario: Scenario, world: World | None = None, seed: int | None = None,
-                 cfg: SimulationConfig | None = None, scene_cfg: SceneConfig | None = None) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        world: World | None = None,
+        seed: int | None = None,
+        cfg: SimulationConfig | None = None,
+        scene_cfg: SceneConfig | None = None,
+    ) -> None:
         from sim.sensors.gnss import GnssModel
         from sim.sensors.lidar import LidarSensor
 
@@ -86,8 +93,9 @@ class Simulation:
         self.data = mujoco.MjData(self.model)
         self.drive = UgvDrive(self.model)
         g = self.drive.geometry
-        self.follower = RouteFollower(world.route_xy_map_m, scenario.drive.speed_m_s, g.wheelbase_m,
-                                      g.rear_axle_x_m, g.max_steer_rad)
+        self.follower = RouteFollower(
+            world.route_xy_map_m, scenario.drive.speed_m_s, g.wheelbase_m, g.rear_axle_x_m, g.max_steer_rad
+        )
         self.lidar = LidarSensor(world, s.lidar, lidar_pose_base(s.lidar))
         self.gnss = GnssModel(s.gnss, s.gnss_outages, world.geo)
         self.cameras = None
@@ -104,7 +112,8 @@ class Simulation:
         self._rig = SensorRig(
             lidar=self.lidar.model,
             cameras=self.cameras.models if self.cameras else (),
-            T_base_imu=T_base_imu, imu_rate_hz=s.imu.rate_hz,
+            T_base_imu=T_base_imu,
+            imu_rate_hz=s.imu.rate_hz,
         )
         self.reset(seed)
 
@@ -160,8 +169,14 @@ class Simulation:
         # rest height: lowest base z with all four wheels above the ground
         g = self.drive.geometry
         c, s = np.cos(yaw), np.sin(yaw)
-        corners = np.array([[g.wheelbase_m / 2, g.track_m / 2], [g.wheelbase_m / 2, -g.track_m / 2],
-                            [-g.wheelbase_m / 2, g.track_m / 2], [-g.wheelbase_m / 2, -g.track_m / 2]])
+        corners = np.array(
+            [
+                [g.wheelbase_m / 2, g.track_m / 2],
+                [g.wheelbase_m / 2, -g.track_m / 2],
+                [-g.wheelbase_m / 2, g.track_m / 2],
+                [-g.wheelbase_m / 2, -g.track_m / 2],
+            ]
+        )
         xy = start + corners @ np.array([[c, s], [-s, c]])
         z = float(np.max(self.world.height_at(xy))) + self.cfg.spawn_drop_m
         d.qpos[0:3] = [start[0], start[1], z]
@@ -197,7 +212,9 @@ class Simulation:
         """
         if self._done:
             raise SimulationError(
-                f"the simulation is done ({self._failure or 'route end reached'}); call reset() to start again")
+                f"the simulation is done ({self._failure or 'route end reached'}); "
+                "call reset() to start again"
+            )
         m, d = self.model, self.data
         s = self.scenario.sensors
         t_start = self._index * self._lidar_period
@@ -242,10 +259,20 @@ class Simulation:
         self.scene.recenter_terrain(d, d.qpos[0:2])
         self._check_warnings()
         scan = self._lidar_scan(times, pos, rot, t_start, t_end)
-        imu = (self.imu.measure(np.array(imu_t), np.array(imu_R), np.array(imu_w), np.array(imu_a))
-               if imu_t else ImuSamples.empty())
-        frame = Frame(index=self._index, t_s=float(t_end), scan=scan, images=tuple(images), imu=imu, gnss=gnss,
-                      truth=self.truth)
+        imu = (
+            self.imu.measure(np.array(imu_t), np.array(imu_R), np.array(imu_w), np.array(imu_a))
+            if imu_t
+            else ImuSamples.empty()
+        )
+        frame = Frame(
+            index=self._index,
+            t_s=float(t_end),
+            scan=scan,
+            images=tuple(images),
+            imu=imu,
+            gnss=gnss,
+            truth=self.truth,
+        )
         self._index += 1
         self._check_end()
         return frame
@@ -258,8 +285,8 @@ class Simulation:
         return T
 
     def _site_velocity(self, site: int, local_angular: bool = False) -> tuple[np.ndarray, np.ndarray]:
-        """(angular (3,), linear (3,)) velocity of a site: angular in the site frame if local_angular else map,
-        linear in the map frame."""
+        """(angular (3,), linear (3,)) velocity of a site: angular in the site frame if local_angular else
+        map, linear in the map frame."""
         v = np.zeros(6)
         mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, site, v, 0)
         w_map, lin = v[:3].copy(), v[3:].copy()
@@ -302,13 +329,19 @@ class Simulation:
         R = self.data.xmat[self._base].reshape(3, 3)
         tilt = np.degrees(np.arccos(np.clip(R[2, 2], -1.0, 1.0)))
         if tilt > self.cfg.rollover_tilt_deg:
-            self._finish(f"rolled over (tilt {tilt:.0f} deg) at {self.progress_m:.0f} m, t = {self.t_s:.1f} s")
+            self._finish(
+                f"rolled over (tilt {tilt:.0f} deg) at {self.progress_m:.0f} m, t = {self.t_s:.1f} s"
+            )
         elif self._slow_since is not None and self.t_s - self._slow_since > self.cfg.stuck_after_s:
-            self._finish(f"stuck at {self.progress_m:.0f} m of {self.follower.length_m:.0f} m, t = {self.t_s:.1f} s")
+            self._finish(
+                f"stuck at {self.progress_m:.0f} m of {self.follower.length_m:.0f} m, t = {self.t_s:.1f} s"
+            )
         elif self._last_ctrl is not None and self._last_ctrl.done:
             self._done = True
             log.info("route end reached: %.0f m in %.1f s", self.progress_m, self.t_s)
-        elif self.scenario.drive.max_duration_s is not None and self.t_s >= self.scenario.drive.max_duration_s:
+        elif (
+            self.scenario.drive.max_duration_s is not None and self.t_s >= self.scenario.drive.max_duration_s
+        ):
             self._done = True
 
     def _finish(self, why: str) -> None:

@@ -1,4 +1,5 @@
-"""A small hand-made World for the scene / vehicle / camera / simulation tests (no procedural generator needed).
+"""A small hand-made World for the scene / vehicle / camera / simulation tests (no procedural generator
+needed).
 
 Terrain: gentle hills (a few metres) plus a known slope; route: an S-curve of about `length_m`; a handful of
 trees, bushes and rocks kept clear of the route. If `sim.world.appearance` is not importable yet, a plain
@@ -18,8 +19,13 @@ from simimap.geo import GeoFrame, MapCanvas
 from simimap.types import Modality
 
 
-def make_world(length_m: float = 120.0, relief_m: float = 2.0, n_objects: int = 30, seed: int = 0,
-               scenario: Scenario | None = None) -> World:
+def make_world(
+    length_m: float = 120.0,
+    relief_m: float = 2.0,
+    n_objects: int = 30,
+    seed: int = 0,
+    scenario: Scenario | None = None,
+) -> World:
     sc = scenario or load_scenario("smoke")
     rng = np.random.default_rng(seed)
     g = 0.5
@@ -46,15 +52,23 @@ def make_world(length_m: float = 120.0, relief_m: float = 2.0, n_objects: int = 
     pts = np.array(pts, dtype=np.float64).reshape(-1, 2)
     tree = kind == ObjectKind.TREE
     objects = Objects(
-        kind=kind, xy_map_m=pts, ground_z_m=np.zeros(len(kind)),
-        trunk_radius_m=np.where(tree, 0.2, 0.0), trunk_height_m=np.where(tree, 4.0, 0.0),
+        kind=kind,
+        xy_map_m=pts,
+        ground_z_m=np.zeros(len(kind)),
+        trunk_radius_m=np.where(tree, 0.2, 0.0),
+        trunk_height_m=np.where(tree, 4.0, 0.0),
         crown_center_height_m=np.where(tree, 6.0, np.where(kind == ObjectKind.BUSH, 0.7, 0.4)),
         crown_radius_m=np.where(tree, 2.5, np.where(kind == ObjectKind.BUSH, 1.0, 0.6)),
         crown_half_height_m=np.where(tree, 3.0, np.where(kind == ObjectKind.BUSH, 0.8, 0.5)),
     )
     world = World(
-        scenario=sc, geo=GeoFrame(32648, 500000.0, 4270000.0), canvas=canvas, height_m=height,
-        route_xy_map_m=route, trails=(Trail(route, 3.2, TrailKind.ROUTE),), objects=objects,
+        scenario=sc,
+        geo=GeoFrame(32648, 500000.0, 4270000.0),
+        canvas=canvas,
+        height_m=height,
+        route_xy_map_m=route,
+        trails=(Trail(route, 3.2, TrailKind.ROUTE),),
+        objects=objects,
     )
     gz = world.height_at(pts)
     object.__setattr__(objects, "ground_z_m", gz)
@@ -62,8 +76,9 @@ def make_world(length_m: float = 120.0, relief_m: float = 2.0, n_objects: int = 
 
 
 # ---- fallback appearance (tests only, used until sim.world.appearance exists) ----------------------------
-def _fallback_render_ground(world: World, canvas: MapCanvas, season: Season, time_of_day: TimeOfDay,
-                            modality: Modality) -> np.ndarray:
+def _fallback_render_ground(
+    world: World, canvas: MapCanvas, season: Season, time_of_day: TimeOfDay, modality: Modality
+) -> np.ndarray:
     from scipy.spatial import cKDTree
 
     xs, ys = canvas.pixel_centers_map_m()
@@ -82,7 +97,9 @@ def _fallback_object_colors(world: World, season: Season, time_of_day: TimeOfDay
     k = len(world.objects)
     if modality is Modality.IR:
         return np.full((k, 3), 120, np.uint8), np.full((k, 3), 140, np.uint8)
-    return np.tile(np.array([[40, 90, 35]], np.uint8), (k, 1)), np.tile(np.array([[90, 65, 40]], np.uint8), (k, 1))
+    return np.tile(np.array([[40, 90, 35]], np.uint8), (k, 1)), np.tile(
+        np.array([[90, 65, 40]], np.uint8), (k, 1)
+    )
 
 
 def ensure_appearance() -> None:

@@ -71,7 +71,12 @@ def test_projection_lands_on_rendered_marker(day_scene, camera):
     j = 0
     gid = scene.obj_geom_ids[j]
     # (MuJoCo does not recompute world-body geom poses: the marker is placed through data.geom_xpos)
-    old = (m.geom_type[gid], m.geom_size[gid].copy(), data.geom_xpos[gid].copy(), scene.obj_xy_map_m[j].copy())
+    old = (
+        m.geom_type[gid],
+        m.geom_size[gid].copy(),
+        data.geom_xpos[gid].copy(),
+        scene.obj_xy_map_m[j].copy(),
+    )
     m.geom_type[gid] = mujoco.mjtGeom.mjGEOM_SPHERE
     m.geom_size[gid] = [0.25, 0.25, 0.25]
     scene.obj_rgba_rgb[j] = scene.obj_rgba_ir[j] = [1, 1, 1, 1]

@@ -1,4 +1,5 @@
-"""The MuJoCo scene of a World: compiles, steps cleanly, physics terrain = world heights, textures in place."""
+"""The MuJoCo scene of a World: compiles, steps cleanly, physics terrain = world heights, textures in
+place."""
 
 from __future__ import annotations
 
@@ -30,7 +31,8 @@ def scene(world):
 
 
 def test_hfield_window_matches_world_heights(world, scene):
-    """Rays cast straight down onto the physics height field hit the world's terrain (flip + normalization)."""
+    """Rays cast straight down onto the physics height field hit the world's terrain (flip +
+    normalization)."""
     data = mujoco.MjData(scene.physics_model)
     center = world.route_xy_map_m[40]
     scene.recenter_terrain(data, center, force=True)
@@ -44,8 +46,16 @@ def test_hfield_window_matches_world_heights(world, scene):
     z_hit, on_terrain = [], []
     terrain = mujoco.mj_name2id(scene.physics_model, mujoco.mjtObj.mjOBJ_GEOM, C.TERRAIN_GEOM)
     for p in pts:
-        dist = mujoco.mj_ray(scene.physics_model, data, np.array([p[0], p[1], 500.0]), np.array([0.0, 0.0, -1.0]),
-                             groups, 1, -1, geomid)
+        dist = mujoco.mj_ray(
+            scene.physics_model,
+            data,
+            np.array([p[0], p[1], 500.0]),
+            np.array([0.0, 0.0, -1.0]),
+            groups,
+            1,
+            -1,
+            geomid,
+        )
         z_hit.append(500.0 - dist)
         on_terrain.append(geomid[0] == terrain)  # else a (colliding) object stands there
     on_terrain = np.array(on_terrain)
@@ -70,10 +80,20 @@ def test_hfield_recenter_keeps_heights(world, scene):
 def test_objects_and_tiles_present(world, scene):
     m = scene.model
     assert len(scene.tile_geom_ids) > 10
-    assert np.all(m.geom_contype[scene.tile_geom_ids] == 0) and np.all(m.geom_conaffinity[scene.tile_geom_ids] == 0)
+    assert np.all(m.geom_contype[scene.tile_geom_ids] == 0) and np.all(
+        m.geom_conaffinity[scene.tile_geom_ids] == 0
+    )
     # every tree has a trunk and a crown geom; trunks collide, crowns do not
-    trunks = [i for i in range(m.ngeom) if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i) or "").endswith("_trunk")]
-    crowns = [i for i in range(m.ngeom) if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i) or "").endswith("_crown")]
+    trunks = [
+        i
+        for i in range(m.ngeom)
+        if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i) or "").endswith("_trunk")
+    ]
+    crowns = [
+        i
+        for i in range(m.ngeom)
+        if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i) or "").endswith("_crown")
+    ]
     assert trunks and crowns
     assert np.all(m.geom_conaffinity[trunks] == 1)
     # objects beyond the corridor (never seen by a camera, never hit) are left out
@@ -97,28 +117,38 @@ def test_culling_limits_drawn_geoms(world, scene):
     vis = scene.model.geom_group == C.GROUP_VISIBLE
     assert n_fwd == vis.sum() > 0
     assert vis.sum() < len(scene.tile_geom_ids) + len(scene.obj_geom_ids)
-    shown = np.isin(scene.tile_geom_ids, np.flatnonzero(vis)) | np.isin(scene.tile_far_geom_ids, np.flatnonzero(vis))
+    shown = np.isin(scene.tile_geom_ids, np.flatnonzero(vis)) | np.isin(
+        scene.tile_far_geom_ids, np.flatnonzero(vis)
+    )
     xy = scene.tile_xy_map_m[shown]
     # near tiles use the fine mesh, far ones the coarse one, never both
-    both = np.isin(scene.tile_geom_ids, np.flatnonzero(vis)) & np.isin(scene.tile_far_geom_ids, np.flatnonzero(vis))
+    both = np.isin(scene.tile_geom_ids, np.flatnonzero(vis)) & np.isin(
+        scene.tile_far_geom_ids, np.flatnonzero(vis)
+    )
     assert not both.any()
     d_fine = np.hypot(*(scene.tile_xy_map_m[np.isin(scene.tile_geom_ids, np.flatnonzero(vis))] - p[:2]).T)
     assert np.all(d_fine <= scene.cfg.lod_distance_m)
     assert np.all(np.hypot(*(xy - p[:2]).T) < scene.cfg.render_radius_m + scene.tile_radius_m)
     assert np.all(xy[:, 0] - p[0] > -(scene.tile_radius_m + 3.0))  # nothing behind a camera looking east
     scene.prepare_render(p, np.array([0.0, 0.0, -1.0]), np.deg2rad(100), Modality.IR)
-    shown = np.flatnonzero((scene.model.geom_group[scene.tile_geom_ids] == C.GROUP_VISIBLE)
-                           | (scene.model.geom_group[scene.tile_far_geom_ids] == C.GROUP_VISIBLE))
+    shown = np.flatnonzero(
+        (scene.model.geom_group[scene.tile_geom_ids] == C.GROUP_VISIBLE)
+        | (scene.model.geom_group[scene.tile_far_geom_ids] == C.GROUP_VISIBLE)
+    )
     assert len(shown) and np.all(scene.tile_slot[shown] >= 0)
-    np.testing.assert_array_equal(scene.model.geom_matid[scene.tile_geom_ids[shown]],
-                                  scene.slot_mat_ir[scene.tile_slot[shown]])
-    np.testing.assert_array_equal(scene.model.geom_matid[scene.tile_far_geom_ids[shown]],
-                                  scene.slot_mat_ir[scene.tile_slot[shown]])
+    np.testing.assert_array_equal(
+        scene.model.geom_matid[scene.tile_geom_ids[shown]], scene.slot_mat_ir[scene.tile_slot[shown]]
+    )
+    np.testing.assert_array_equal(
+        scene.model.geom_matid[scene.tile_far_geom_ids[shown]], scene.slot_mat_ir[scene.tile_slot[shown]]
+    )
 
 
 def test_texture_streaming_follows_the_vehicle(world):
     """Slots hold exactly the textures of the tiles near the last streaming point; far tiles get evicted."""
-    scene = build_scene(world, Season.SUMMER, TimeOfDay.DAY, SceneConfig(texture_slots=90, render_radius_m=40))
+    scene = build_scene(
+        world, Season.SUMMER, TimeOfDay.DAY, SceneConfig(texture_slots=90, render_radius_m=40)
+    )
     m = scene.model
     for xy in (world.route_xy_map_m[0], world.route_xy_map_m[-1], world.route_xy_map_m[50]):
         before = scene.slot_version.copy()
@@ -152,7 +182,9 @@ def test_top_down_texture_orientation(world):
     mujoco.mj_forward(m, data)
     z = float(world.height_at(center))
     height = 30.0
-    scene.prepare_render(np.array([center[0], center[1], z + height]), np.array([0.0, 0.0, -1.0]), 1.0, Modality.IR)
+    scene.prepare_render(
+        np.array([center[0], center[1], z + height]), np.array([0.0, 0.0, -1.0]), 1.0, Modality.IR
+    )
     size = 160
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE

@@ -1,4 +1,5 @@
-"""Simulation.step_frame: frame contents, sensor rates and stamps, determinism, commands, the end of the route."""
+"""Simulation.step_frame: frame contents, sensor rates and stamps, determinism, commands, the end of the
+route."""
 
 from __future__ import annotations
 
@@ -12,17 +13,22 @@ from synthetic_world import ensure_appearance, make_world
 
 from sim.scenario import load_scenario
 from sim.simulation import Simulation, SimulationError
-from sim.world.build import SceneConfig
 from sim.ugv import constants as C
+from sim.world.build import SceneConfig
 
 ensure_appearance()
 
 
 def _scenario(cameras: bool = False):
-    return load_scenario("smoke").with_overrides(**{
-        "sensors.cameras_enabled": cameras, "sensors.lidar.beams": 16, "sensors.lidar.azimuth_steps": 128,
-        "sensors.camera.width_px": 96, "sensors.camera.height_px": 64,
-    })
+    return load_scenario("smoke").with_overrides(
+        **{
+            "sensors.cameras_enabled": cameras,
+            "sensors.lidar.beams": 16,
+            "sensors.lidar.azimuth_steps": 128,
+            "sensors.camera.width_px": 96,
+            "sensors.camera.height_px": 64,
+        }
+    )
 
 
 @pytest.fixture(scope="module")

@@ -49,8 +49,9 @@ def test_pure_pursuit_geometry():
 
 @pytest.fixture(scope="module")
 def drive_run():
-    sc = load_scenario("smoke").with_overrides(**{"sensors.cameras_enabled": False, "sensors.lidar.beams": 8,
-                                                  "sensors.lidar.azimuth_steps": 64})
+    sc = load_scenario("smoke").with_overrides(
+        **{"sensors.cameras_enabled": False, "sensors.lidar.beams": 8, "sensors.lidar.azimuth_steps": 64}
+    )
     world = make_world(length_m=110.0, relief_m=3.0, scenario=sc)
     sim = Simulation(sc, world=world, seed=0)
     z0 = sim.truth.T_map_base[2, 3]
@@ -90,15 +91,23 @@ def test_vehicle_cannot_drive_through_a_rock():
     """A rock beside the route is solid: driven straight at it, the UGV stops at it."""
     import dataclasses
 
-    sc = load_scenario("smoke").with_overrides(**{"sensors.cameras_enabled": False, "sensors.lidar.beams": 8,
-                                                  "sensors.lidar.azimuth_steps": 64})
+    sc = load_scenario("smoke").with_overrides(
+        **{"sensors.cameras_enabled": False, "sensors.lidar.beams": 8, "sensors.lidar.azimuth_steps": 64}
+    )
     world = make_world(length_m=60.0, relief_m=0.0, n_objects=0, scenario=sc)
     start = world.route_xy_map_m[0]
     rock_xy = start + np.array([0.0, 14.0])  # 14 m north of the start, well off the (eastward) route
     rock = dataclasses.replace(
-        world.objects, kind=np.array([2], np.uint8), xy_map_m=rock_xy[None], ground_z_m=world.height_at(rock_xy[None]),
-        trunk_radius_m=np.zeros(1), trunk_height_m=np.zeros(1), crown_center_height_m=np.array([0.6]),
-        crown_radius_m=np.array([1.2]), crown_half_height_m=np.array([1.0]))
+        world.objects,
+        kind=np.array([2], np.uint8),
+        xy_map_m=rock_xy[None],
+        ground_z_m=world.height_at(rock_xy[None]),
+        trunk_radius_m=np.zeros(1),
+        trunk_height_m=np.zeros(1),
+        crown_center_height_m=np.array([0.6]),
+        crown_radius_m=np.array([1.2]),
+        crown_half_height_m=np.array([1.0]),
+    )
     world = dataclasses.replace(world, objects=rock)
     sim = Simulation(sc, world=world, seed=0)
     # turn the UGV to face the rock (north), then drive straight at it

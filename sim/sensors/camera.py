@@ -1,9 +1,9 @@
 """The UGV's 3 RGB + 3 IR cameras, rendered offscreen with mujoco.Renderer (EGL).
 
-Calibration (`CameraRig.models`, simimap.types.CameraModel): K from the image width and horizontal field of view
-(square pixels, principal point at the image centre in OpenCV's pixel convention) and T_base_cam in OpenCV axes;
-MuJoCo's camera `fovy` is set from the same pinhole (sim.world.build.camera_intrinsics), so projecting a 3D point
-with K and T_base_cam lands on the pixel the renderer drew.
+Calibration (`CameraRig.models`, simimap.types.CameraModel): K from the image width and horizontal field of
+view (square pixels, principal point at the image centre in OpenCV's pixel convention) and T_base_cam in
+OpenCV axes; MuJoCo's camera `fovy` is set from the same pinhole (sim.world.build.camera_intrinsics), so
+projecting a 3D point with K and T_base_cam lands on the pixel the renderer drew.
 
 IR cameras render the scene's thermal materials (emissive, lights off: the image is the thermal texture, as a
 radiometric camera sees emitted, not reflected, radiation); RGB cameras see the sun by day and only the UGV's
@@ -37,8 +37,17 @@ def camera_models(cfg: CameraConfig, names: tuple[str, ...] = C.CAMERAS) -> tupl
         modality = Modality.IR if name in C.IR_CAMERAS else Modality.RGB
         side = name.split("_", 1)[1]
         T = camera_pose_base(cfg, C.CAMERA_SIDES.index(side), modality)
-        out.append(CameraModel(name=name, modality=modality, width_px=cfg.width_px, height_px=cfg.height_px,
-                               K=K.copy(), T_base_cam=T, rate_hz=cfg.rate_hz))
+        out.append(
+            CameraModel(
+                name=name,
+                modality=modality,
+                width_px=cfg.width_px,
+                height_px=cfg.height_px,
+                K=K.copy(),
+                T_base_cam=T,
+                rate_hz=cfg.rate_hz,
+            )
+        )
     return tuple(out)
 
 
@@ -97,8 +106,10 @@ class CameraRig:
         if data is rd:
             return rd
         if data.qpos.shape != rd.qpos.shape:
-            raise ValueError(f"state has {data.qpos.shape[0]} qpos, the render model {rd.qpos.shape[0]}: "
-                             "pass the MjData of this scene's physics_model or model")
+            raise ValueError(
+                f"state has {data.qpos.shape[0]} qpos, the render model {rd.qpos.shape[0]}: "
+                "pass the MjData of this scene's physics_model or model"
+            )
         rd.qpos[:] = data.qpos
         rd.mocap_pos[:] = data.mocap_pos
         rd.mocap_quat[:] = data.mocap_quat
@@ -107,7 +118,8 @@ class CameraRig:
         return rd
 
     def render_one(self, data: mujoco.MjData, name: str, synced: bool = False) -> np.ndarray:
-        """(H,W,3) uint8 image of one camera at the state in `data` (MjData of the physics or render model)."""
+        """(H,W,3) uint8 image of one camera at the state in `data` (MjData of the physics or render
+        model)."""
         cm = next(c for c in self.models if c.name == name)
         cid = self._cam_ids[name]
         data = data if synced else self.sync(data)
@@ -133,12 +145,15 @@ class CameraRig:
             px = np.repeat(grey[..., None], 3, axis=2)
         return px
 
-    def render(self, data: mujoco.MjData, t_s: float, names: tuple[str, ...] | None = None) -> tuple[CameraImage, ...]:
+    def render(
+        self, data: mujoco.MjData, t_s: float, names: tuple[str, ...] | None = None
+    ) -> tuple[CameraImage, ...]:
         """Images of the named cameras (all by default), stamped t_s."""
         names = names or tuple(c.name for c in self.models)
         rd = self.sync(data)
-        return tuple(CameraImage(t_s=float(t_s), camera=n, pixels=self.render_one(rd, n, synced=True))
-                     for n in names)
+        return tuple(
+            CameraImage(t_s=float(t_s), camera=n, pixels=self.render_one(rd, n, synced=True)) for n in names
+        )
 
 
 class _GlView:

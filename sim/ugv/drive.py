@@ -44,9 +44,11 @@ class UgvGeometry:
         tyre = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, C.wheel_geom("fl"))
         steer = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, C.steer_actuator("fl"))
         return UgvGeometry(
-            wheelbase_m=float(fl[0] - rl[0]), track_m=float(fl[1] - fr[1]),
+            wheelbase_m=float(fl[0] - rl[0]),
+            track_m=float(fl[1] - fr[1]),
             wheel_radius_m=float(model.geom_size[tyre, 0]),
-            max_steer_rad=float(model.actuator_ctrlrange[steer, 1]), rear_axle_x_m=float(rl[0]),
+            max_steer_rad=float(model.actuator_ctrlrange[steer, 1]),
+            rear_axle_x_m=float(rl[0]),
         )
 
 
@@ -105,7 +107,8 @@ class UgvDrive:
         if self._rng is not None:  # exact OU discretisation
             phi = np.exp(-dt_s / self.steer_offset_tau_s)
             self._offset = phi * self._offset + self.steer_offset_std_rad * np.sqrt(1 - phi**2) * float(
-                self._rng.standard_normal())
+                self._rng.standard_normal()
+            )
         delta = float(np.clip(self._steer_state + self._offset, -g.max_steer_rad, g.max_steer_rad))
         # Ackermann: both front wheels point at the same turning centre on the rear axle line.
         if abs(delta) < 1e-4:

@@ -1,19 +1,20 @@
-"""World -> MuJoCo scene (mujoco.MjSpec -> MjModel): physics height field, textured render tiles, objects, UGV.
+"""World -> MuJoCo scene (mujoco.MjSpec -> MjModel): physics height field, textured render tiles, objects,
+UGV.
 
 What the model holds, and why:
 
 - **Physics terrain**: one height field (`constants.TERRAIN_HFIELD`) that is a *window* of `world.height_m`
-  (default 97 m x 97 m at the world's grid) on a mocap body. `Scene.recenter_terrain` moves the window with the
-  vehicle by copying the aligned block of the world grid into `model.hfield_data` and moving the mocap body, so
-  the contact surface under the wheels never changes (same grid nodes, same heights) while memory and GPU upload
-  stay independent of the world's size. MuJoCo facts (DESIGN.md): hfield rows run south -> north (the north-up
-  grid is flipped); elevation is normalized to [0, 1] x size[2] above the geom's z. The height field is in geom
-  group `GROUP_PHYSICS_ONLY` and never drawn (the tiles below are drawn instead).
+  (default 97 m x 97 m at the world's grid) on a mocap body. `Scene.recenter_terrain` moves the window with
+  the vehicle by copying the aligned block of the world grid into `model.hfield_data` and moving the mocap
+  body, so the contact surface under the wheels never changes (same grid nodes, same heights) while memory
+  and GPU upload stay independent of the world's size. MuJoCo facts (DESIGN.md): hfield rows run south ->
+  north (the north-up grid is flipped); elevation is normalized to [0, 1] x size[2] above the geom's z. The
+  height field is in geom group `GROUP_PHYSICS_ONLY` and never drawn (the tiles below are drawn instead).
 - **Render terrain**: square mesh tiles (`tile_size_m`, vertices every `tile_vertex_m`, heights from
   `World.height_at`) over a corridor around the route; contype = conaffinity = 0. Their ground textures
   (`sim.world.appearance.render_ground` at the drive season and time of day, RGB and thermal IR) are rendered
-  once at build time into a CPU-side cache, and *streamed*: MuJoCo's GL context holds at most 1000 textures and
-  materials, so the model has a fixed pool of `texture_slots` slot textures/materials per modality, and
+  once at build time into a CPU-side cache, and *streamed*: MuJoCo's GL context holds at most 1000 textures
+  and materials, so the model has a fixed pool of `texture_slots` slot textures/materials per modality, and
   `Scene.stream_textures` copies the textures of the tiles near the vehicle into free slots
   (`model.tex_data`), bumping `slot_version` so that each renderer re-uploads the changed slots
   (sim.sensors.camera). IR slot materials are emissive, so the IR image is independent of lighting.
@@ -28,9 +29,10 @@ What the model holds, and why:
 - **Culling** (render cost must not grow with the route): every tile and object geom lives in `GROUP_HIDDEN`;
   before each camera render, `Scene.prepare_render` moves the geoms inside that camera's view cone and within
   `render_radius_m` into `GROUP_VISIBLE` (a vectorized write to `model.geom_group`) and swaps the RGB or IR
-  materials in (`model.geom_matid`, `model.geom_rgba`). So the vertices drawn depend on the view, not the world.
-- **Lights**: a sun (directional, no shadows: they cost 4x, DESIGN.md) by day; at night the sun is off, ambient
-  is ~0 and the UGV's head- and work lights are on.
+  materials in (`model.geom_matid`, `model.geom_rgba`). So the vertices drawn depend on the view, not the
+  world.
+- **Lights**: a sun (directional, no shadows: they cost 4x, DESIGN.md) by day; at night the sun is off,
+  ambient is ~0 and the UGV's head- and work lights are on.
 
 The UGV comes from `sim/ugv/ugv.xml` (robot file separate from the scene, menagerie style); the scene is built
 around it, and camera poses / fov and the LiDAR site are set from the scenario's sensor configuration.
@@ -86,8 +88,8 @@ class Scene:
     """A compiled MuJoCo model of a World plus what is needed to cull, re-texture and re-centre it.
 
     The arrays index render geoms: `tile_*` (T,) for terrain tiles, `obj_*` (G,) for object geoms.
-    Positions are map-frame metres. The scene mutates its own `model` (geom groups, materials, the height field
-    window); one Scene belongs to one simulation.
+    Positions are map-frame metres. The scene mutates its own `model` (geom groups, materials, the height
+    field window); one Scene belongs to one simulation.
     """
 
     model: mujoco.MjModel  # the render model (everything drawn; also used by tests and tools)
@@ -134,7 +136,8 @@ class Scene:
 
     def stream_textures(self, xy_map_m: np.ndarray, force: bool = False) -> int:
         """Load the textures of every tile within `stream_radius_m` of xy (2,) into slots; returns how many
-        slots were (re)written. Does nothing while xy is within 4 m of the last call's point, unless `force`."""
+        slots were (re)written. Does nothing while xy is within 4 m of the last call's point, unless
+        `force`."""
         xy = np.asarray(xy_map_m, dtype=np.float64)[:2]
         if self._tile_tree is None:
             return 0
@@ -145,7 +148,8 @@ class Scene:
         K = len(self.slot_tile)
         if len(need) > K:
             raise ValueError(
-                f"{len(need)} terrain tiles lie within {self.stream_radius_m:.0f} m but the scene has only {K} "
+                f"{len(need)} terrain tiles lie within {self.stream_radius_m:.0f} m but the scene has "
+                f"only {K} "
                 f"texture slots: raise SceneConfig.texture_slots or lower render_radius_m"
             )
         needed = np.zeros(len(self.tile_slot), bool)
@@ -208,10 +212,10 @@ class Scene:
     ) -> int:
         """Show only the tiles/objects in one camera's view and swap in the modality's materials.
 
-        cam_pos_map_m (3,), cam_forward_map (3,) unit optical axis in the map frame. A geom is shown when it is
-        within `render_radius_m` of the camera and its bounding circle overlaps the horizontal view cone (plus
-        a margin for the vertical field of view); tiles farther than `lod_distance_m` use their coarse mesh;
-        objects smaller than one pixel (`rad_per_px`: the camera's angle per pixel) are skipped.
+        cam_pos_map_m (3,), cam_forward_map (3,) unit optical axis in the map frame. A geom is shown when it
+        is within `render_radius_m` of the camera and its bounding circle overlaps the horizontal view cone
+        (plus a margin for the vertical field of view); tiles farther than `lod_distance_m` use their coarse
+        mesh; objects smaller than one pixel (`rad_per_px`: the camera's angle per pixel) are skipped.
         Returns the number of geoms shown.
         """
         m = self.model
@@ -398,8 +402,14 @@ def _add_terrain_window(spec: mujoco.MjSpec, world: World, cfg: SceneConfig) -> 
     hf.userdata = np.zeros(n * n, np.float32)  # filled by Scene.recenter_terrain
     tb = spec.worldbody.add_body(name=C.TERRAIN_BODY, mocap=True, pos=[0, 0, z0])
     tb.add_geom(
-        name=C.TERRAIN_GEOM, type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname=C.TERRAIN_HFIELD, contype=0,
-        conaffinity=1, group=C.GROUP_PHYSICS_ONLY, friction=[1.0, 0.02, 0.002], rgba=[0.4, 0.35, 0.3, 1],
+        name=C.TERRAIN_GEOM,
+        type=mujoco.mjtGeom.mjGEOM_HFIELD,
+        hfieldname=C.TERRAIN_HFIELD,
+        contype=0,
+        conaffinity=1,
+        group=C.GROUP_PHYSICS_ONLY,
+        friction=[1.0, 0.02, 0.002],
+        rgba=[0.4, 0.35, 0.3, 1],
     )
     return n, z0, zrange
 
@@ -608,8 +618,13 @@ def build_scene(
                 nm = f"{C.OBJECT_PREFIX}{k}_trunk"
                 if in_reach:
                     pspec.worldbody.add_geom(
-                        name=nm, type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[float(objs.trunk_radius_m[k]), th / 2, 0],
-                        pos=[x, y, gz + th / 2], contype=0, conaffinity=1, group=C.GROUP_PHYSICS_ONLY,
+                        name=nm,
+                        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                        size=[float(objs.trunk_radius_m[k]), th / 2, 0],
+                        pos=[x, y, gz + th / 2],
+                        contype=0,
+                        conaffinity=1,
+                        group=C.GROUP_PHYSICS_ONLY,
                     )
                 spec.worldbody.add_geom(
                     name=nm,
@@ -633,8 +648,12 @@ def build_scene(
                 solid = kind is not ObjectKind.TREE  # tree crowns are foliage overhead: no collision
                 if in_reach and solid:
                     pspec.worldbody.add_geom(
-                        name=nm, type=mujoco.mjtGeom.mjGEOM_ELLIPSOID, size=[r, r, hh],
-                        pos=[x, y, gz + float(objs.crown_center_height_m[k])], contype=0, conaffinity=1,
+                        name=nm,
+                        type=mujoco.mjtGeom.mjGEOM_ELLIPSOID,
+                        size=[r, r, hh],
+                        pos=[x, y, gz + float(objs.crown_center_height_m[k])],
+                        contype=0,
+                        conaffinity=1,
                         group=C.GROUP_PHYSICS_ONLY,
                     )
                 spec.worldbody.add_geom(
