@@ -37,19 +37,12 @@ import logging
 from pathlib import Path
 
 import cv2
+import numba
 import numpy as np
 from pydantic import Field
 
 from simimap.config import Config
-from simimap.types import (
-    BevImage,
-    CameraModel,
-    Frame,
-    Modality,
-    OdometryOutput,
-    SensorRig,
-    pose2_from_matrix,
-)
+from simimap.types import BevImage, CameraModel, Frame, Modality, OdometryOutput, SensorRig, pose2_from_matrix
 
 log = logging.getLogger(__name__)
 
@@ -62,15 +55,12 @@ class BevConfig(Config):
     size_px: int = Field(500, ge=16, le=4096)  # output width = height (paper: 500)
     m_per_px: float = Field(0.2, gt=0.01, le=5.0)  # paper: 0.2, the satellite map's resolution
     modality: Modality = Modality.RGB  # cameras used for colour (night: Modality.IR, the paper's IR cameras)
-    window_frames: int | None = Field(
-        100, ge=1
-    )  # forget cells not observed in the last N frames (None: never)
-    window_m: float | None = Field(
-        None, gt=0.0
-    )  # forget cells observed more than this distance travelled ago
+    # accumulation window: forget cells not observed in the last N frames / in the last metres travelled
+    window_frames: int | None = Field(100, ge=1)
+    window_m: float | None = Field(None, gt=0.0)
     max_range_m: float = Field(60.0, gt=1.0)  # points farther from the LiDAR are not used (coarse colour)
-    min_height_m: float = Field(-5.0)  # points outside [min, max] height in the base frame are dropped
-    max_height_m: float = Field(12.0)
+    min_height_m: float = -5.0  # points outside [min, max] height in the base frame are dropped
+    max_height_m: float = 12.0
     ego_box_m: tuple[float, float, float] = (-2.5, 2.5, 1.4)  # x_min, x_max, |y| max: the vehicle itself
     min_depth_m: float = Field(0.5, gt=0.0)  # in front of the camera
     zbuffer_block_px: int = Field(4, ge=1, le=64)
@@ -81,16 +71,175 @@ class BevConfig(Config):
     raster_margin_px: int = Field(120, ge=8)  # recentre the rolling raster when the vehicle is this far off
 
 
-def _rot_small(phi: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """First-order rotation of points p (N,3) by rotation vectors phi (N,3): p + phi x p."""
-    return p + np.cross(phi, p)
-
-
 def _so3_log(R: np.ndarray) -> np.ndarray:
     c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
     th = float(np.arccos(c))
     w = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     return w if th < 1e-8 else w * th / np.sin(th)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Kernels (numba): one pass over the points each; none of them depends on the accumulation window's length
+
+
+@numba.njit(cache=True)
+def _prepare_points(p_lidar, t_pt, T_bl, t_end, phi, tr, dt, deskew, max_range, ego, zmin, zmax):
+    """LiDAR points (N,3) at their own times -> base frame at t_end (first-order constant-velocity deskew:
+    the base at t_end + tau dt is exp(tau xi) in the base at t_end, xi = (phi, tr) the last frame's motion).
+    Returns the kept points (M,3) and their ranges from the LiDAR (M,)."""
+    n = p_lidar.shape[0]
+    out = np.empty((n, 3))
+    rng = np.empty(n)
+    m = 0
+    for i in range(n):
+        x, y, z = p_lidar[i, 0], p_lidar[i, 1], p_lidar[i, 2]
+        r = np.sqrt(x * x + y * y + z * z)
+        if not (r <= max_range) or not np.isfinite(t_pt[i]):
+            continue
+        bx = T_bl[0, 0] * x + T_bl[0, 1] * y + T_bl[0, 2] * z + T_bl[0, 3]
+        by = T_bl[1, 0] * x + T_bl[1, 1] * y + T_bl[1, 2] * z + T_bl[1, 3]
+        bz = T_bl[2, 0] * x + T_bl[2, 1] * y + T_bl[2, 2] * z + T_bl[2, 3]
+        if deskew:
+            tau = (t_pt[i] - t_end) / dt  # <= 0
+            # p + tau (phi x p) + tau tr
+            cx = phi[1] * bz - phi[2] * by
+            cy = phi[2] * bx - phi[0] * bz
+            cz = phi[0] * by - phi[1] * bx
+            bx, by, bz = bx + tau * (cx + tr[0]), by + tau * (cy + tr[1]), bz + tau * (cz + tr[2])
+        if ego[0] < bx < ego[1] and abs(by) < ego[2]:
+            continue
+        if bz < zmin or bz > zmax:
+            continue
+        out[m, 0], out[m, 1], out[m, 2] = bx, by, bz
+        rng[m] = r
+        m += 1
+    return out[:m], rng[:m]
+
+
+@numba.njit(cache=True)
+def _colorize_camera(p_base, T_bc, K, img, block, tol_rel, tol_m, min_depth, best, rgb):
+    """Colour points (N,3, base frame at the image stamp) from one camera, in place: `best` (N,) holds the
+    normalized image radius of the camera that coloured each point so far (inf: none), `rgb` (N,3) its colour.
+    Occlusion by a z-buffer over blocks of `block` pixels (see the module docstring)."""
+    n = p_base.shape[0]
+    h, w = img.shape[0], img.shape[1]
+    bw = (w + block - 1) // block
+    bh = (h + block - 1) // block
+    zbuf = np.full(bw * bh, np.inf)
+    blk = np.full(n, -1, dtype=np.int64)
+    zs = np.empty(n)
+    cols = np.empty(n, dtype=np.int64)
+    rows = np.empty(n, dtype=np.int64)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    for i in range(n):
+        dx = p_base[i, 0] - T_bc[0, 3]
+        dy = p_base[i, 1] - T_bc[1, 3]
+        dz = p_base[i, 2] - T_bc[2, 3]
+        # camera frame = R_bc^T (p - t_bc) (OpenCV axes: x right, y down, z forward)
+        xc = T_bc[0, 0] * dx + T_bc[1, 0] * dy + T_bc[2, 0] * dz
+        yc = T_bc[0, 1] * dx + T_bc[1, 1] * dy + T_bc[2, 1] * dz
+        zc = T_bc[0, 2] * dx + T_bc[1, 2] * dy + T_bc[2, 2] * dz
+        if zc <= min_depth:
+            continue
+        u = fx * xc / zc + cx
+        v = fy * yc / zc + cy
+        # pixel centres at integers (OpenCV): pixel (col, row) covers [col - 0.5, col + 0.5)
+        col = int(np.floor(u + 0.5))
+        row = int(np.floor(v + 0.5))
+        if col < 0 or col >= w or row < 0 or row >= h:
+            continue
+        b = (row // block) * bw + col // block
+        blk[i] = b
+        zs[i] = zc
+        cols[i] = col
+        rows[i] = row
+        if zc < zbuf[b]:
+            zbuf[b] = zc
+    for i in range(n):
+        b = blk[i]
+        if b < 0 or zs[i] > zbuf[b] * (1.0 + tol_rel) + tol_m:
+            continue
+        score = np.hypot((cols[i] - cx) / fx, (rows[i] - cy) / fy)
+        if score < best[i]:
+            best[i] = score
+            for c in range(3):
+                rgb[i, c] = img[rows[i], cols[i], c]
+
+
+@numba.njit(cache=True)
+def _expired(fi, dist, count, odometer, win_frames, win_m):
+    if fi == _NEVER:
+        return True
+    if win_frames > 0 and count - fi >= win_frames:
+        return True
+    if win_m > 0.0 and odometer - dist > win_m:
+        return True
+    return False
+
+
+@numba.njit(cache=True)
+def _insert_points(p_base, rgb, coloured, rng, T_ob, x0, y0, res, r_rgb, r_z, r_fi, r_dist, r_range, count,
+                   odometer, win_frames, win_m, tie):
+    """Write coloured points into the rolling raster: per cell the highest point, ties within `tie` metres
+    to the nearest observation (module docstring); expired cells are overwritten."""
+    n_px = r_z.shape[0]
+    for i in range(p_base.shape[0]):
+        if not coloured[i]:
+            continue
+        x, y, z = p_base[i, 0], p_base[i, 1], p_base[i, 2]
+        ox = T_ob[0, 0] * x + T_ob[0, 1] * y + T_ob[0, 2] * z + T_ob[0, 3]
+        oy = T_ob[1, 0] * x + T_ob[1, 1] * y + T_ob[1, 2] * z + T_ob[1, 3]
+        oz = T_ob[2, 0] * x + T_ob[2, 1] * y + T_ob[2, 2] * z + T_ob[2, 3]
+        col = int(np.floor((ox - x0) / res))
+        row = int(np.floor((y0 - oy) / res))
+        if col < 0 or col >= n_px or row < 0 or row >= n_px:
+            continue
+        z_old = r_z[row, col]
+        write = _expired(r_fi[row, col], r_dist[row, col], count, odometer, win_frames, win_m)
+        if not write:
+            if oz > z_old + tie:
+                write = True
+            elif oz >= z_old - tie and rng[i] <= r_range[row, col]:
+                write = True
+        if write:
+            r_z[row, col] = oz
+            r_range[row, col] = rng[i]
+            r_fi[row, col] = count
+            r_dist[row, col] = odometer
+            for c in range(3):
+                r_rgb[row, col, c] = rgb[i, c]
+
+
+@numba.njit(cache=True)
+def _render(M, r_rgb, r_fi, r_dist, count, odometer, win_frames, win_m, out_rgb, out_obs):
+    """Nearest-neighbour warp of the raster to the output: raster (col, row) = M @ (co, ro, 1)."""
+    w = out_obs.shape[1]
+    h = out_obs.shape[0]
+    n_px = r_fi.shape[0]
+    for ro in range(h):
+        for co in range(w):
+            col = int(np.floor(M[0, 0] * co + M[0, 1] * ro + M[0, 2] + 0.5))
+            row = int(np.floor(M[1, 0] * co + M[1, 1] * ro + M[1, 2] + 0.5))
+            if col < 0 or col >= n_px or row < 0 or row >= n_px:
+                continue
+            if _expired(r_fi[row, col], r_dist[row, col], count, odometer, win_frames, win_m):
+                continue
+            out_obs[ro, co] = True
+            for c in range(3):
+                out_rgb[ro, co, c] = r_rgb[row, col, c]
+
+
+# ---------------------------------------------------------------------------------------------------------
+
+
+def _move_to_stamp(p: np.ndarray, t_from: float, t_to: float, twist) -> np.ndarray:
+    """Points (N,3) in the base frame at t_from -> base frame at t_to, constant velocity (first order)."""
+    if twist is None or abs(t_to - t_from) < 1e-6:
+        return p
+    phi, tr, dt = twist
+    tau = (t_to - t_from) / dt  # base at t_to = exp(tau xi) in the base at t_from; p' = exp(-tau xi) p
+    q = p - tau * tr
+    return q - tau * np.cross(phi, q)
 
 
 def colorize_points(
@@ -100,14 +249,15 @@ def colorize_points(
     cfg: BevConfig,
     motion_twist: tuple[np.ndarray, np.ndarray, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Colours of points from the frame's images, with occlusion handling.
+    """Colours of points from the frame's images, with occlusion handling (paper §III-B's colourization).
 
     points_base_m: (N,3) points in the base frame at `frame.t_s`. cameras: the calibrations to use (those whose
-    image is missing from the frame are skipped). motion_twist: (phi (3,) rad, t (3,) m, dt s), the base's motion
-    over the last frame (previous base -> base), to move points to an image's own stamp; None: static.
-    Returns (rgb (N,3) uint8, coloured (N,) bool).
+    image is missing from the frame, or has the wrong size, are skipped). motion_twist: (phi (3,) rad, t (3,) m,
+    dt s), the base's motion over the last frame (previous base -> base), to move points to an image's own
+    stamp; None: static. Returns (rgb (N,3) uint8, coloured (N,) bool).
     """
-    n = len(points_base_m)
+    p = np.ascontiguousarray(points_base_m, dtype=np.float64)
+    n = len(p)
     rgb = np.zeros((n, 3), dtype=np.uint8)
     best = np.full(n, np.inf)
     for cam in cameras:
@@ -115,61 +265,25 @@ def colorize_points(
         if im is None:
             continue
         img = np.asarray(im.pixels)
-        if img.ndim != 3 or img.shape[0] != cam.height_px or img.shape[1] != cam.width_px:
-            log.warning(
-                "camera %s: image of shape %s, calibration says %dx%d: skipped",
-                cam.name,
-                img.shape,
-                cam.width_px,
-                cam.height_px,
-            )
+        if img.ndim != 3 or img.shape[0] != cam.height_px or img.shape[1] != cam.width_px or img.shape[2] < 3:
+            log.warning("camera %s: image of shape %s, calibration says %dx%d: skipped", cam.name, img.shape,
+                        cam.width_px, cam.height_px)
             continue
-        p = points_base_m
-        if motion_twist is not None and abs(im.t_s - frame.t_s) > 1e-6:
-            phi, tr, dt = motion_twist
-            tau = (im.t_s - frame.t_s) / dt  # base at the image stamp = exp(tau xi) in the base at t_s
-            # p_img = exp(tau xi)^-1 p ~ R(-tau phi) (p - tau t)
-            p = _rot_small(np.broadcast_to(-tau * phi, p.shape), p - tau * tr)
-        T = cam.T_base_cam
-        pc = (p - T[:3, 3]) @ T[:3, :3]  # (N,3) camera frame (OpenCV: x right, y down, z forward)
-        z = pc[:, 2]
-        front = z > cfg.min_depth_m
-        idx = np.flatnonzero(front)
-        if len(idx) == 0:
-            continue
-        zf = z[idx]
-        K = cam.K
-        u = K[0, 0] * pc[idx, 0] / zf + K[0, 2]
-        v = K[1, 1] * pc[idx, 1] / zf + K[1, 2]
-        # pixel centres at integers (OpenCV): pixel (col, row) covers [col-0.5, col+0.5)
-        col = np.floor(u + 0.5).astype(np.int64)
-        row = np.floor(v + 0.5).astype(np.int64)
-        inside = (col >= 0) & (col < cam.width_px) & (row >= 0) & (row < cam.height_px)
-        idx, zf, col, row, u, v = idx[inside], zf[inside], col[inside], row[inside], u[inside], v[inside]
-        if len(idx) == 0:
-            continue
-        b = cfg.zbuffer_block_px
-        bw = (cam.width_px + b - 1) // b
-        bh = (cam.height_px + b - 1) // b
-        block = (row // b) * bw + (col // b)
-        zbuf = np.full(bw * bh, np.inf)
-        np.minimum.at(zbuf, block, zf)
-        visible = zf <= zbuf[block] * (1.0 + cfg.occlusion_tol_rel) + cfg.occlusion_tol_m
-        # camera choice: nearest to the optical axis (normalized image radius)
-        score = np.hypot((u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1])
-        take = visible & (score < best[idx])
-        ti = idx[take]
-        best[ti] = score[take]
-        rgb[ti] = img[row[take], col[take], :3]
+        pi = _move_to_stamp(p, frame.t_s, im.t_s, motion_twist)
+        _colorize_camera(np.ascontiguousarray(pi), np.asarray(cam.T_base_cam, np.float64),
+                         np.asarray(cam.K, np.float64), np.ascontiguousarray(img[..., :3], dtype=np.uint8),
+                         cfg.zbuffer_block_px, cfg.occlusion_tol_rel, cfg.occlusion_tol_m, cfg.min_depth_m, best,
+                         rgb)
     return rgb, np.isfinite(best)
 
 
 class BevBuilder:
     """Incremental BEV perception image. Call `update(frame, odom)` once per frame, in time order.
 
-    State: a north-up raster over the odometry frame (`raster_px` square, `m_per_px`), holding per cell the
-    colour, the height (odometry z) of the point shown, the frame index and the travelled distance when it was
-    observed.
+    State: a north-up raster over the odometry frame (`raster_px` square at `m_per_px`), holding per cell the
+    colour, the height (odometry z) and LiDAR range of the point shown, and the frame index and travelled
+    distance when it was observed. Each frame costs one pass over its points plus one pass over the output
+    pixels, whatever the accumulation window.
     """
 
     def __init__(self, rig: SensorRig, cfg: BevConfig | None = None) -> None:
@@ -178,40 +292,41 @@ class BevBuilder:
         c = self.cfg
         self.cameras = tuple(cm for cm in rig.cameras if cm.modality == c.modality)
         if rig.cameras and not self.cameras:
-            log.warning(
-                "the rig has no %s camera (cameras: %s): the BEV stays uncoloured",
-                c.modality.value,
-                [cm.name for cm in rig.cameras],
-            )
+            log.warning("the rig has no %s camera (cameras: %s): the BEV stays uncoloured", c.modality.value,
+                        [cm.name for cm in rig.cameras])
         # the rolling raster must hold the rotated output (half-diagonal) plus the recentring margin
         half_diag = int(np.ceil(c.size_px * np.sqrt(0.5))) + 2
         self.raster_px = int(2 * (half_diag + c.raster_margin_px))
-        self._T_base_lidar = np.asarray(rig.lidar.T_base_lidar, dtype=np.float64)
+        self._T_base_lidar = np.ascontiguousarray(rig.lidar.T_base_lidar, dtype=np.float64)
         self.reset()
 
     def reset(self) -> None:
+        """Forget everything."""
         n = self.raster_px
         self._rgb = np.zeros((n, n, 3), dtype=np.uint8)
         self._z = np.full((n, n), -np.inf, dtype=np.float32)
         self._frame_idx = np.full((n, n), _NEVER, dtype=np.int32)
         self._dist = np.full((n, n), -1e30, dtype=np.float32)
         self._range = np.full((n, n), np.inf, dtype=np.float32)  # range of the observation shown, m
-        self._x0 = None  # odometry-frame x of the raster's west edge
-        self._y0 = None  # odometry-frame y of the raster's north edge
+        self._x0: float | None = None  # odometry-frame x of the raster's west edge
+        self._y0: float | None = None  # odometry-frame y of the raster's north edge
         self._count = 0
         self._odometer_m = 0.0
         self._T_prev: np.ndarray | None = None
         self._t_prev: float | None = None
 
-    # -- raster bookkeeping -------------------------------------------------------------------------------------
+    @property
+    def _win(self) -> tuple[int, float]:
+        c = self.cfg
+        return (c.window_frames or -1), (c.window_m or -1.0)
 
     def _recentre(self, x: float, y: float) -> None:
         """Keep (x, y) within the margin of the raster centre by shifting the raster by whole pixels."""
         c, n = self.cfg, self.raster_px
         res = c.m_per_px
         if self._x0 is None:
-            self._x0 = np.floor(x / res) * res - n / 2 * res
-            self._y0 = np.floor(y / res) * res + n / 2 * res
+            self._x0 = float(np.floor(x / res) * res - n / 2 * res)
+            self._y0 = float(np.floor(y / res) * res + n / 2 * res)
             return
         col = (x - self._x0) / res
         row = (self._y0 - y) / res
@@ -219,13 +334,8 @@ class BevBuilder:
             return
         dc = int(round(col - n / 2))
         dr = int(round(row - n / 2))
-        for arr, fill in (
-            (self._rgb, 0),
-            (self._z, -np.inf),
-            (self._frame_idx, _NEVER),
-            (self._dist, -1e30),
-            (self._range, np.inf),
-        ):
+        for arr, fill in ((self._rgb, 0), (self._z, -np.inf), (self._frame_idx, _NEVER), (self._dist, -1e30),
+                          (self._range, np.inf)):
             shifted = np.full_like(arr, fill)
             src_r = slice(max(dr, 0), n + min(dr, 0))
             dst_r = slice(max(-dr, 0), n + min(-dr, 0))
@@ -236,92 +346,30 @@ class BevBuilder:
         self._x0 += dc * res
         self._y0 -= dr * res
 
-    def _insert(self, p_odom: np.ndarray, rgb: np.ndarray, range_m: np.ndarray) -> None:
-        """Write coloured points (N,3) odometry frame with their colours (N,3) and LiDAR ranges (N,) into the
-        raster: per cell the highest point (ties within height_tie_m: the nearest), see the module docstring."""
-        c, n = self.cfg, self.raster_px
-        res = c.m_per_px
-        col = np.floor((p_odom[:, 0] - self._x0) / res).astype(np.int64)
-        row = np.floor((self._y0 - p_odom[:, 1]) / res).astype(np.int64)
-        ok = (col >= 0) & (col < n) & (row >= 0) & (row < n)
-        if not ok.any():
-            return
-        cell = row[ok] * n + col[ok]
-        z = p_odom[ok, 2].astype(np.float32)
-        rgb, rng = rgb[ok], range_m[ok].astype(np.float32)
-        # the highest new point per cell: sort by (cell, z), keep each cell's last
-        order = np.lexsort((z, cell))
-        cs = cell[order]
-        last = np.ones(len(cs), dtype=bool)
-        last[:-1] = cs[1:] != cs[:-1]
-        sel = order[last]
-        cell, z, rgb, rng = cell[sel], z[sel], rgb[sel], rng[sel]
-        zf = self._z.reshape(-1)
-        fi = self._frame_idx.reshape(-1)
-        di = self._dist.reshape(-1)
-        ri = self._range.reshape(-1)
-        expired = ~self._valid(fi[cell], di[cell])
-        z_old = zf[cell]
-        higher = z > z_old + c.height_tie_m
-        tie = (z >= z_old - c.height_tie_m) & ~higher
-        win = expired | higher | (tie & (rng <= ri[cell]))
-        cell, z, rgb, rng = cell[win], z[win], rgb[win], rng[win]
-        zf[cell] = z
-        ri[cell] = rng
-        fi[cell] = self._count
-        di[cell] = self._odometer_m
-        self._rgb.reshape(-1, 3)[cell] = rgb
-
-    def _valid(self, frame_idx: np.ndarray, dist: np.ndarray) -> np.ndarray:
-        """Cells observed within the accumulation window."""
-        c = self.cfg
-        ok = frame_idx > _NEVER
-        if c.window_frames is not None:
-            ok &= (self._count - frame_idx) < c.window_frames
-        if c.window_m is not None:
-            ok &= (self._odometer_m - dist) <= c.window_m
-        return ok
-
-    # -- main ---------------------------------------------------------------------------------------------------
-
-    def _scan_points_base(
-        self, frame: Frame, twist: tuple[np.ndarray, np.ndarray, float] | None
-    ) -> np.ndarray:
-        """(N,3) usable scan points in the base frame at frame.t_s (deskewed); (0,3) if the scan is unusable."""
+    def _scan_points_base(self, frame: Frame, twist) -> tuple[np.ndarray, np.ndarray]:
+        """Usable scan points (N,3) in the base frame at frame.t_s (deskewed) and their LiDAR ranges (N,)."""
         c = self.cfg
         scan = frame.scan
+        empty = (np.zeros((0, 3)), np.zeros(0))
         if scan is None:
-            return np.zeros((0, 3))
+            return empty
         p = np.asarray(scan.points_lidar_m, dtype=np.float64)
         if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
-            return np.zeros((0, 3))
-        r = np.linalg.norm(p, axis=1)
-        ok = np.isfinite(r) & (r <= c.max_range_m)
+            return empty
         t_pt = np.asarray(scan.t_point_s, dtype=np.float64)
         if len(t_pt) != len(p):
             t_pt = np.full(len(p), frame.t_s)
-        ok &= np.isfinite(t_pt)
-        p, t_pt = p[ok], t_pt[ok]
-        T = self._T_base_lidar
-        pb = p @ T[:3, :3].T + T[:3, 3]
-        if c.deskew and twist is not None:
-            phi, tr, dt = twist
-            tau = ((t_pt - frame.t_s) / dt)[
-                :, None
-            ]  # <= 0: the point's base pose is exp(tau xi) in the end base
-            pb = _rot_small(tau * phi, pb) + tau * tr
-        e = c.ego_box_m
-        keep = ~((pb[:, 0] > e[0]) & (pb[:, 0] < e[1]) & (np.abs(pb[:, 1]) < e[2]))
-        keep &= (pb[:, 2] >= c.min_height_m) & (pb[:, 2] <= c.max_height_m)
-        return pb[keep]
+        deskew = bool(c.deskew and twist is not None)
+        phi, tr, dt = twist if twist is not None else (np.zeros(3), np.zeros(3), 1.0)
+        return _prepare_points(np.ascontiguousarray(p), np.ascontiguousarray(t_pt), self._T_base_lidar,
+                               float(frame.t_s), phi, tr, float(dt), deskew, c.max_range_m,
+                               np.asarray(c.ego_box_m, np.float64), c.min_height_m, c.max_height_m)
 
     def update(self, frame: Frame, odom: OdometryOutput) -> BevImage:
-        """Add the frame's coloured points at the odometry pose and return the current BEV image.
-
-        Never raises on bad sensor data: a missing scan or camera image only leaves pixels unobserved.
-        """
+        """Add the frame's coloured points at the odometry pose `odom.T_odom_base` and return the current BEV
+        image. Never raises on bad sensor data: a missing scan or camera image only leaves pixels unobserved."""
         c = self.cfg
-        T = np.asarray(odom.T_odom_base, dtype=np.float64)
+        T = np.ascontiguousarray(odom.T_odom_base, dtype=np.float64)
         twist = None
         if self._T_prev is not None and self._t_prev is not None:
             dt = float(frame.t_s - self._t_prev)
@@ -329,55 +377,45 @@ class BevBuilder:
                 d = np.linalg.inv(self._T_prev) @ T
                 twist = (_so3_log(d[:3, :3]), d[:3, 3].copy(), dt)
             self._odometer_m += float(np.linalg.norm(T[:2, 3] - self._T_prev[:2, 3]))
+        if not np.all(np.isfinite(T)):
+            log.warning("frame %d: non-finite odometry pose: BEV not updated", frame.index)
+            T = self._T_prev if self._T_prev is not None else np.eye(4)
         self._recentre(float(T[0, 3]), float(T[1, 3]))
-        pts = self._scan_points_base(frame, twist)
+        pts, rng = self._scan_points_base(frame, twist)
         if len(pts) and self.cameras:
             rgb, coloured = colorize_points(pts, frame, self.cameras, c, twist)
-            if coloured.any():
-                pc = pts[coloured]
-                p_odom = pc @ T[:3, :3].T + T[:3, 3]
-                rng = np.linalg.norm(pc - self._T_base_lidar[:3, 3], axis=1)
-                self._insert(p_odom, rgb[coloured], rng)
+            wf, wm = self._win
+            _insert_points(pts, rgb, coloured, rng, T, self._x0, self._y0, c.m_per_px, self._rgb, self._z,
+                           self._frame_idx, self._dist, self._range, self._count, self._odometer_m, wf, wm,
+                           c.height_tie_m)
         self._T_prev, self._t_prev = T, float(frame.t_s)
         image = self._render(T, float(frame.t_s))
         self._count += 1
         return image
 
     def _render(self, T_odom_base: np.ndarray, t_s: float) -> BevImage:
-        """Warp the rolling raster into the vehicle-aligned output (nearest neighbour: no colour bleeding
-        into unobserved pixels)."""
+        """The vehicle-aligned output (nearest neighbour: no colour bleeding into unobserved pixels)."""
         c = self.cfg
-        res, w = c.m_per_px, c.size_px
+        w = c.size_px
         center = pose2_from_matrix(T_odom_base)
-        cy_, sy_ = np.cos(center.yaw_rad), np.sin(center.yaw_rad)
-        h = (w - 1) / 2.0
-        M = self._affine(center.x_m, center.y_m, cy_, sy_, h)
-        flags = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
-        pixels = cv2.warpAffine(
-            self._rgb, M, (w, w), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0
-        )
-        meta = np.dstack([self._frame_idx.astype(np.float32), self._dist])
-        meta_o = cv2.warpAffine(
-            meta, M, (w, w), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=(float(_NEVER), -1e30)
-        )
-        observed = self._valid(meta_o[..., 0].astype(np.int64), meta_o[..., 1])
-        pixels[~observed] = 0
-        return BevImage(t_s=t_s, pixels=pixels, observed=observed, center_odom=center, m_per_px=res)
+        M = self._affine(center.x_m, center.y_m, np.cos(center.yaw_rad), np.sin(center.yaw_rad), (w - 1) / 2.0)
+        pixels = np.zeros((w, w, 3), dtype=np.uint8)
+        observed = np.zeros((w, w), dtype=np.bool_)
+        wf, wm = self._win
+        _render(M, self._rgb, self._frame_idx, self._dist, self._count, self._odometer_m, wf, wm, pixels, observed)
+        return BevImage(t_s=t_s, pixels=pixels, observed=observed, center_odom=center, m_per_px=c.m_per_px)
 
     def _affine(self, cx: float, cy: float, c: float, s: float, h: float) -> np.ndarray:
-        """2x3 map from output pixel (co, ro) to raster pixel (col, row)."""
+        """2x3 map from output pixel (co, ro) to raster pixel (col, row), pixel centres at integers.
+
+        Output (co, ro) -> vehicle fwd = (h - ro) res, left = (h - co) res -> odometry x = cx + c fwd - s left,
+        y = cy + s fwd + c left -> raster col = (x - x0)/res - 0.5, row = (y0 - y)/res - 0.5.
+        """
         res = self.cfg.m_per_px
-        # fwd = (h - ro) res ; left = (h - co) res
-        # x = cx + c fwd - s left ; col = (x - x0)/res - 0.5
-        #   = (cx - x0)/res - 0.5 + c (h - ro) - s (h - co)
-        # y = cy + s fwd + c left ; row = (y0 - y)/res - 0.5
-        #   = (y0 - cy)/res - 0.5 - s (h - ro) - c (h - co)
-        return np.array(
-            [
-                [s, -c, (cx - self._x0) / res - 0.5 + (c - s) * h],
-                [c, s, (self._y0 - cy) / res - 0.5 - (s + c) * h],
-            ]
-        )
+        return np.array([
+            [s, -c, (cx - self._x0) / res - 0.5 + (c - s) * h],
+            [c, s, (self._y0 - cy) / res - 0.5 - (s + c) * h],
+        ])
 
 
 def save_bev_png(bev: BevImage, path: str | Path, mask_alpha: bool = False) -> Path:

@@ -59,6 +59,8 @@ class OdometryConfig(Config):
     max_range_m: float | None = Field(None, gt=1.0)  # None: the LiDAR's max range
     min_range_m: float | None = Field(None, ge=0.0)  # None: the LiDAR's min range (at least 2 m: own vehicle)
     max_points_per_voxel: int = Field(20, ge=1, le=200)
+    max_iterations: int = Field(500, ge=1)  # ICP iterations (kiss-icp's default 500; it stops on convergence)
+    source_voxel_factor: float = Field(1.5, ge=0.5, le=5.0)  # registration points: voxel x this (kiss: 1.5)
     max_num_threads: int = Field(0, ge=0)  # kiss-icp's threads; 0: all cores
     min_points: int = Field(300, ge=10)  # fewer finite points than this: the scan is unusable
     max_gap_factor: float = Field(2.5, gt=1.0)  # a frame period above this times the nominal one is a gap
@@ -97,6 +99,17 @@ def so3_exp(phi: np.ndarray) -> np.ndarray:
     a = np.where(small, 1.0, np.sin(ths) / ths)
     b = np.where(small, 0.5, (1.0 - np.cos(ths)) / ths**2)
     return np.eye(3) + a * K + b * (K @ K)
+
+
+def so3_rotate(phi: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Rotate points p (N,3) by per-point rotation vectors phi (N,3) (Rodrigues on vectors, no matrices)."""
+    th = np.linalg.norm(phi, axis=1)
+    small = th < 1e-8
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 1.0, np.sin(ths) / ths)[:, None]
+    b = np.where(small, 0.5, (1.0 - np.cos(ths)) / ths**2)[:, None]
+    c1 = np.cross(phi, p)
+    return p + a * c1 + b * np.cross(phi, c1)
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
@@ -228,9 +241,7 @@ class ImuPropagation:
         tk = self.t_knots_s
         phi = np.stack([np.interp(t_point_s, tk, self.phi_knots[:, i]) for i in range(3)], axis=1)
         pos = np.stack([np.interp(t_point_s, tk, self.p_knots_m[:, i]) for i in range(3)], axis=1)
-        # points before the first knot (or after the last) are extrapolated with the end rates
-        Ri = so3_exp(phi)  # (N,3,3) R_start_i
-        q = np.einsum("nij,nj->ni", Ri, points_base_m) + pos  # in the start frame
+        q = so3_rotate(phi, points_base_m) + pos  # R_start_i p_i + p_start_i: in the start frame
         Te = self.end_transform()
         return (q - Te[:3, 3]) @ Te[:3, :3]  # R_e^T (q - p_e)
 
@@ -282,6 +293,7 @@ class LidarInertialOdometry:
         kcfg.mapping.voxel_size = float(self.cfg.voxel_size_m or max_range / 100.0)
         kcfg.mapping.max_points_per_voxel = self.cfg.max_points_per_voxel
         kcfg.registration.max_num_threads = self.cfg.max_num_threads
+        kcfg.registration.max_num_iterations = self.cfg.max_iterations
         self._kcfg = kcfg
         self._min_range, self._max_range = float(min_range), float(max_range)
         self._T_base_lidar = np.asarray(lidar.T_base_lidar, dtype=np.float64)
@@ -467,7 +479,7 @@ class LidarInertialOdometry:
             pts = prop.deskew(p_base, t_pt) if c.deskew else p_base
             self.last_deskewed_base_m = pts
             down = voxel_down_sample(pts, self._kcfg.mapping.voxel_size * 0.5)
-            source = voxel_down_sample(down, self._kcfg.mapping.voxel_size * 1.5)
+            source = voxel_down_sample(down, self._kcfg.mapping.voxel_size * c.source_voxel_factor)
             sigma = self._threshold.get_threshold()
             T_icp = self._registration.align_points_to_map(
                 points=source,
