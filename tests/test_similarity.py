@@ -130,12 +130,15 @@ def test_training_reduces_reconstruction_loss_and_is_deterministic():
 
     rng = np.random.default_rng(1)
     images = [synthetic_road(rng, 64, p)[0] for p in ("summer", "winter", "ir")]
-    cfg = TrainConfig(steps=40, batch_size=4, crop_px=32, val_crops=8, log_every=10, lr=3e-3)
+    cfg = TrainConfig(steps=30, batch_size=4, crop_px=32, val_crops=8, log_every=10, lr=3e-3)
     a = train_similarity(images, cfg, seed=5)
     assert a.metrics["val_loss_final"] < 0.7 * a.metrics["val_loss_initial"]
-    b = train_similarity(images, cfg, seed=5)
-    for k in a.state_dict:
-        assert torch.equal(a.state_dict[k], b.state_dict[k]), k
+    short = cfg.model_copy(update={"steps": 4})
+    b, c = train_similarity(images, short, seed=5), train_similarity(images, short, seed=5)
+    for k in b.state_dict:
+        assert torch.equal(b.state_dict[k], c.state_dict[k]), k
+    d = train_similarity(images, short, seed=6)
+    assert not all(torch.equal(b.state_dict[k], d.state_dict[k]) for k in b.state_dict)
     with pytest.raises(ValueError, match="smaller than crop_px"):
         train_similarity([images[0][:16]], cfg, seed=0)
 
