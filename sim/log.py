@@ -1,353 +1,41 @@
-"""Sensor logs on disk: every stream of a drive, with calibration and truth, in a plain inspectable format.
+"""Record a simulated drive as a sensor log (format and reader: simimap/logio.py, docs/LOG_FORMAT.md).
 
-A log is a directory (see docs/LOG_FORMAT.md):
-
-    LOG/
-      log.json                  header: format name and version, sensor rig calibration, metadata, frame count
-      frames/000000.npz         one frame's arrays (LiDAR points and timestamps, IMU, GNSS, truth), numpy .npz
-      frames/000000.front.png   one PNG per camera image of that frame (lossless, RGB)
-      ...
-
-Reading a log back yields frames that are exactly equal, bitwise, to the ones written (arrays keep their
-dtype; floats are stored as float64 or in the arrays' own dtype; JSON floats round-trip exactly).
-
-Writing is atomic at the directory level: frames go into a hidden temporary directory next to the target,
-which is renamed into place only when the last frame and the header are on disk, so an interrupted write
-leaves any existing log untouched (and at most a `.LOG.partial-*` directory behind).
-
-This module is numpy + OpenCV + json only: it does not import MuJoCo, so `simimap replay` runs anywhere.
+The log holds every stream with calibration and truth, plus the map prior (satellite orthophoto, georeference,
+planned route) as attachments, so `simimap replay LOG` needs nothing else — and no MuJoCo.
 """
 
 from __future__ import annotations
 
-import io
-import json
 import logging
-import os
-import re
-import shutil
-import uuid
-import zipfile
-from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
-import cv2
-import numpy as np
-
-from simimap.types import (
-    CameraImage,
-    CameraModel,
-    Frame,
-    GnssFix,
-    ImuSamples,
-    LidarModel,
-    LidarScan,
-    Modality,
-    SensorRig,
-    TruthState,
-)
+from sim.scenario import Scenario
+from simimap.logio import write_log
+from simimap.types import Frame
 
 log = logging.getLogger(__name__)
 
-FORMAT_NAME = "simimap-log"
-FORMAT_VERSION = 1
-HEADER = "log.json"
-FRAMES_DIR = "frames"
-_NAME_RE = re.compile(r"^[A-Za-z0-9_-]+$")
-_STORED_KEYS = frozenset({"scan_points_lidar_m"})
-PNG_COMPRESSION = 1  # zlib level of the camera PNGs: fast; levels 3-9 save ~10 % at 2-5x the time
 
+def record_log(scenario: Scenario, out: Path, progress: bool = False, overwrite: bool = False) -> Path:
+    """Simulate `scenario` to its end and write the sensor log directory `out`; returns its path."""
+    from tqdm import tqdm
 
-class LogError(ValueError):
-    """A log path or file is missing, not a log, of an unsupported version, or corrupt (the message says)."""
+    from sim.simulation import Simulation
+    from sim.world.generate import generate_world
+    from sim.world.orthophoto import satellite_map
+    from simimap.experiment import prior_attachments
 
+    world = generate_world(scenario)
+    simulation = Simulation(scenario, world=world, seed=scenario.seed)
 
-@dataclass(frozen=True)
-class Log:
-    """A sensor log opened for reading. Iterating yields its Frames in order (truth included), lazily."""
+    def frames() -> Iterator[Frame]:
+        bar = tqdm(disable=not progress, unit="frame", desc="record")
+        while not simulation.done:
+            yield simulation.step_frame()
+            bar.update()
+        bar.close()
 
-    path: Path
-    rig: SensorRig
-    metadata: dict[str, Any]
-    n_frames: int
-
-    def __len__(self) -> int:
-        return self.n_frames
-
-    def __iter__(self) -> Iterator[Frame]:
-        return self.frames()
-
-    def frames(self) -> Iterator[Frame]:
-        """Frames 0..n_frames-1, read one at a time."""
-        for i in range(self.n_frames):
-            yield self.frame(i)
-
-    def frame(self, i: int) -> Frame:
-        """Frame number i (0-based)."""
-        if not 0 <= i < self.n_frames:
-            raise IndexError(f"frame {i} out of range: the log {self.path} has {self.n_frames} frames")
-        return _read_frame(self.path / FRAMES_DIR, i)
-
-
-# ---------------------------------------------------------------------------------------------- rig <-> JSON
-
-
-def _mat(a: np.ndarray) -> list:
-    return np.asarray(a, dtype=np.float64).tolist()
-
-
-def rig_to_json(rig: SensorRig) -> dict[str, Any]:
-    """The rig as plain JSON types (matrices as nested lists of floats, exact)."""
-    li = rig.lidar
-    return {
-        "lidar": {
-            "T_base_lidar": _mat(li.T_base_lidar), "beams": int(li.beams),
-            "azimuth_steps": int(li.azimuth_steps),
-            "rate_hz": float(li.rate_hz), "max_range_m": float(li.max_range_m),
-            "min_range_m": float(li.min_range_m),
-        },
-        "cameras": [
-            {
-                "name": c.name, "modality": c.modality.value, "width_px": int(c.width_px),
-                "height_px": int(c.height_px), "K": _mat(c.K), "T_base_cam": _mat(c.T_base_cam),
-                "rate_hz": float(c.rate_hz),
-            }
-            for c in rig.cameras
-        ],
-        "T_base_imu": _mat(rig.T_base_imu),
-        "imu_rate_hz": float(rig.imu_rate_hz),
-    }
-
-
-def rig_from_json(d: dict[str, Any]) -> SensorRig:
-    li = d["lidar"]
-    return SensorRig(
-        lidar=LidarModel(
-            T_base_lidar=np.array(li["T_base_lidar"], dtype=np.float64), beams=int(li["beams"]),
-            azimuth_steps=int(li["azimuth_steps"]), rate_hz=float(li["rate_hz"]),
-            max_range_m=float(li["max_range_m"]), min_range_m=float(li["min_range_m"]),
-        ),
-        cameras=tuple(
-            CameraModel(
-                name=c["name"], modality=Modality(c["modality"]), width_px=int(c["width_px"]),
-                height_px=int(c["height_px"]), K=np.array(c["K"], dtype=np.float64),
-                T_base_cam=np.array(c["T_base_cam"], dtype=np.float64), rate_hz=float(c["rate_hz"]),
-            )
-            for c in d["cameras"]
-        ),
-        T_base_imu=np.array(d["T_base_imu"], dtype=np.float64),
-        imu_rate_hz=float(d["imu_rate_hz"]),
-    )
-
-
-# ------------------------------------------------------------------------------------------------ frames
-
-
-def _frame_stem(i: int) -> str:
-    return f"{i:06d}"
-
-
-def _savez(path: Path, arrays: dict[str, np.ndarray], compress: bool) -> None:
-    """numpy.savez with per-array compression: a standard .npz (numpy.load reads it).
-
-    LiDAR points (float64 with noisy mantissas) deflate by only ~10 % at ~50 ms a scan, so they are stored;
-    timestamps, rings and the rest shrink many-fold for little time and are deflated when `compress`.
-    """
-    with zipfile.ZipFile(path, "w", allowZip64=True) as zf:
-        for key, val in arrays.items():
-            buf = io.BytesIO()
-            np.lib.format.write_array(buf, np.asanyarray(val), allow_pickle=False)
-            deflate = compress and key not in _STORED_KEYS
-            zf.writestr(key + ".npy", buf.getvalue(),
-                        compress_type=zipfile.ZIP_DEFLATED if deflate else zipfile.ZIP_STORED,
-                        compresslevel=1 if deflate else None)
-
-
-def _write_frame(frames_dir: Path, i: int, frame: Frame, compress: bool) -> None:
-    a: dict[str, np.ndarray] = {
-        "index": np.int64(frame.index), "t_s": np.float64(frame.t_s),
-        "imu_t_s": frame.imu.t_s, "imu_gyro_rad_s": frame.imu.gyro_rad_s,
-        "imu_accel_m_s2": frame.imu.accel_m_s2,
-    }
-    if frame.scan is not None:
-        a |= {"scan_t_s": np.float64(frame.scan.t_s), "scan_points_lidar_m": frame.scan.points_lidar_m,
-              "scan_t_point_s": frame.scan.t_point_s, "scan_ring": frame.scan.ring}
-    if frame.gnss is not None:
-        g = frame.gnss
-        a["gnss"] = np.array([g.t_s, g.lat_deg, g.lon_deg, g.alt_m, g.yaw_enu_rad, g.horizontal_std_m],
-                             dtype=np.float64)
-    if frame.truth is not None:
-        a |= {"truth_t_s": np.float64(frame.truth.t_s), "truth_T_map_base": frame.truth.T_map_base,
-              "truth_v_map_m_s": frame.truth.v_map_m_s}
-    names = []
-    stem = _frame_stem(i)
-    for im in frame.images:
-        if not _NAME_RE.match(im.camera):
-            raise LogError(
-                f"camera name {im.camera!r} cannot be a file name; use letters, digits, '_' or '-'")
-        px = np.asarray(im.pixels)
-        if px.dtype != np.uint8 or px.ndim != 3 or px.shape[2] != 3:
-            raise LogError(f"image of camera {im.camera!r} must be (H,W,3) uint8, got {px.shape} {px.dtype}")
-        ok = cv2.imwrite(str(frames_dir / f"{stem}.{im.camera}.png"), np.ascontiguousarray(px[..., ::-1]),
-                         [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
-        if not ok:
-            raise LogError(f"could not write the PNG of camera {im.camera!r} in {frames_dir}")
-        names.append(im.camera)
-    a["image_cameras"] = np.array(names, dtype=np.str_)
-    a["image_t_s"] = np.array([im.t_s for im in frame.images], dtype=np.float64)
-    _savez(frames_dir / f"{stem}.npz", a, compress)
-
-
-def _read_frame(frames_dir: Path, i: int) -> Frame:
-    stem = _frame_stem(i)
-    p = frames_dir / f"{stem}.npz"
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            a = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise LogError(f"{p}: frame file missing; the log is incomplete or was modified") from None
-    except (OSError, ValueError) as err:
-        raise LogError(f"{p}: unreadable frame file ({err})") from None
-    scan = None
-    if "scan_t_s" in a:
-        scan = LidarScan(t_s=float(a["scan_t_s"]), points_lidar_m=a["scan_points_lidar_m"],
-                         t_point_s=a["scan_t_point_s"], ring=a["scan_ring"])
-    gnss = None
-    if "gnss" in a:
-        g = a["gnss"]
-        gnss = GnssFix(t_s=float(g[0]), lat_deg=float(g[1]), lon_deg=float(g[2]), alt_m=float(g[3]),
-                       yaw_enu_rad=float(g[4]), horizontal_std_m=float(g[5]))
-    truth = None
-    if "truth_t_s" in a:
-        truth = TruthState(t_s=float(a["truth_t_s"]), T_map_base=a["truth_T_map_base"],
-                           v_map_m_s=a["truth_v_map_m_s"])
-    images = []
-    for name, t in zip(a["image_cameras"].tolist(), a["image_t_s"].tolist(), strict=True):
-        ip = frames_dir / f"{stem}.{name}.png"
-        px = cv2.imread(str(ip), cv2.IMREAD_COLOR)
-        if px is None:
-            raise LogError(f"{ip}: image missing or unreadable; the log is incomplete or was modified")
-        images.append(CameraImage(t_s=float(t), camera=name, pixels=np.ascontiguousarray(px[..., ::-1])))
-    return Frame(
-        index=int(a["index"]), t_s=float(a["t_s"]), scan=scan, images=tuple(images),
-        imu=ImuSamples(t_s=a["imu_t_s"], gyro_rad_s=a["imu_gyro_rad_s"], accel_m_s2=a["imu_accel_m_s2"]),
-        gnss=gnss, truth=truth,
-    )
-
-
-# ------------------------------------------------------------------------------------------------ public API
-
-
-def write_log(
-    path: str | Path,
-    rig: SensorRig,
-    frames: Iterable[Frame],
-    metadata: dict[str, Any],
-    overwrite: bool = False,
-    compress: bool = True,
-) -> Path:
-    """Write a sensor log directory at `path` and return its path.
-
-    rig: calibration of every sensor; frames: the stream (consumed once, written as it comes); metadata:
-    JSON-serialisable dict (e.g. {"scenario": scenario.model_dump(mode="json"), "seed": 3}). An existing log
-    at `path` is replaced only with overwrite=True, and only once the new one is complete; a path that exists
-    but is not a log is never replaced. compress: zlib-compress the .npz files (PNG is always compressed).
-    """
-    path = Path(path)
-    if path.exists():
-        if not (path / HEADER).is_file():
-            raise LogError(f"{path} exists and is not a sensor log; choose another --out path")
-        if not overwrite:
-            raise LogError(f"{path} already holds a sensor log; delete it or pass overwrite=True")
-    if not path.parent.is_dir():
-        raise LogError(f"cannot write the log {path}: the folder {path.parent} does not exist")
-    try:
-        meta_json = json.dumps(metadata, allow_nan=True)
-    except (TypeError, ValueError) as err:
-        raise LogError(
-            f"log metadata must be JSON-serialisable (plain dict/list/str/number): {err}") from None
-    tmp = path.parent / f".{path.name}.partial-{uuid.uuid4().hex[:8]}"
-    (tmp / FRAMES_DIR).mkdir(parents=True)
-    try:
-        n = 0
-        for frame in frames:
-            _write_frame(tmp / FRAMES_DIR, n, frame, compress)
-            n += 1
-        header = {
-            "format": FORMAT_NAME, "version": FORMAT_VERSION, "n_frames": n,
-            "rig": rig_to_json(rig), "metadata": json.loads(meta_json),
-        }
-        with open(tmp / HEADER, "w", encoding="utf-8") as f:
-            json.dump(header, f, indent=1)
-            f.flush()
-            os.fsync(f.fileno())
-        if path.exists():
-            old = path.parent / f".{path.name}.old-{uuid.uuid4().hex[:8]}"
-            path.rename(old)
-            tmp.rename(path)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    log.info("wrote %d frames to %s", n, path)
-    return path
-
-
-def read_log(path: str | Path) -> Log:
-    """Open a sensor log written by `write_log` (the frames are read lazily while iterating)."""
-    path = Path(path)
-    if not path.exists():
-        raise LogError(f"{path}: no such sensor log")
-    if not path.is_dir():
-        raise LogError(f"{path} is a file; a sensor log is a directory holding {HEADER} and {FRAMES_DIR}/")
-    hp = path / HEADER
-    if not hp.is_file():
-        raise LogError(f"{path} is not a sensor log: it has no {HEADER}")
-    try:
-        header = json.loads(hp.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as err:
-        raise LogError(f"{hp}: unreadable header ({err})") from None
-    if not isinstance(header, dict) or header.get("format") != FORMAT_NAME:
-        raise LogError(f"{hp}: not a {FORMAT_NAME} header")
-    if header.get("version") != FORMAT_VERSION:
-        raise LogError(f"{hp}: log format version {header.get('version')} is not supported "
-                       f"(this build reads version {FORMAT_VERSION})")
-    try:
-        rig = rig_from_json(header["rig"])
-        n = int(header["n_frames"])
-        metadata = header["metadata"]
-    except (KeyError, TypeError, ValueError) as err:
-        raise LogError(f"{hp}: malformed header ({err!r})") from None
-    return Log(path=path, rig=rig, metadata=metadata, n_frames=n)
-
-
-def frames_equal(a: Frame, b: Frame, truth: bool = True) -> bool:
-    """True if two frames hold bitwise-identical data (same dtypes, shapes and bytes), truth included."""
-
-    def same(x: Any, y: Any) -> bool:
-        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
-            x, y = np.asarray(x), np.asarray(y)
-            return x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
-        if isinstance(x, float) and isinstance(y, float):
-            return x == y or (np.isnan(x) and np.isnan(y))
-        return type(x) is type(y) and x == y
-
-    def same_obj(x: Any, y: Any, fields: tuple[str, ...]) -> bool:
-        if x is None or y is None:
-            return x is None and y is None
-        return all(same(getattr(x, f), getattr(y, f)) for f in fields)
-
-    return (
-        same(a.index, b.index) and same(a.t_s, b.t_s)
-        and same_obj(a.scan, b.scan, ("t_s", "points_lidar_m", "t_point_s", "ring"))
-        and len(a.images) == len(b.images)
-        and all(same_obj(x, y, ("t_s", "camera", "pixels")) for x, y in zip(a.images, b.images, strict=True))
-        and same_obj(a.imu, b.imu, ("t_s", "gyro_rad_s", "accel_m_s2"))
-        and same_obj(a.gnss, b.gnss, ("t_s", "lat_deg", "lon_deg", "alt_m", "yaw_enu_rad",
-                                      "horizontal_std_m"))
-        and (not truth or same_obj(a.truth, b.truth, ("t_s", "T_map_base", "v_map_m_s")))
-    )
+    attachments = prior_attachments(satellite_map(world), world.route_xy_map_m)
+    metadata = {"scenario": scenario.model_dump(mode="json"), "seed": scenario.seed}
+    return write_log(out, simulation.rig, frames(), metadata, overwrite=overwrite, attachments=attachments)

@@ -17,6 +17,7 @@ from pydantic import BaseModel, ConfigDict
 
 log = logging.getLogger("simimap")
 
+DEFAULT_CACHE = Path(".cache/simimap")  # satellite similarity maps, reused across runs
 METHOD_CHOICES = ("simimappose", "colormappose", "odometry", "all")
 
 
@@ -102,19 +103,13 @@ def run_simulated(
     from sim.simulation import Simulation
     from sim.world.generate import generate_world
     from sim.world.orthophoto import satellite_map
-    from simimap.experiment import localize, summary_table, truth_xy_yaw, write_all
-    from simimap.methods import MapPrior
+    from simimap.experiment import build_prior, localize, summary_table, truth_xy_yaw, write_all
 
     t_start = time.perf_counter()
     world = generate_world(scenario)
     sat = satellite_map(world)
     cfg = pipeline_config_for(scenario, pipeline_overrides)
-    sat_sim = None
-    if "simimappose" in methods:
-        from simimap.similarity import satellite_similarity
-
-        sat_sim = satellite_similarity(sat, world.route_xy_map_m, cache_dir=cache_dir or Path(".cache/simimap"))
-    prior = MapPrior(sat, world.route_xy_map_m, sat_sim)
+    prior = build_prior(sat, world.route_xy_map_m, methods, cache_dir or DEFAULT_CACHE)
     t_prior = time.perf_counter() - t_start
 
     simulation = Simulation(scenario, world=world, seed=scenario.seed)
@@ -290,7 +285,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     out = _prepare_out(Path(args.out), args.force)
     summary = run_replay(
         Path(args.log), methods=_methods(args.method), out_dir=out,
-        cache_dir=Path(args.cache_dir) if args.cache_dir else None, progress=sys.stderr.isatty(),
+        cache_dir=Path(args.cache_dir) if args.cache_dir else DEFAULT_CACHE, progress=sys.stderr.isatty(),
     )
     print(summary)
     return 0
@@ -300,10 +295,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     from sim.log import record_log
 
     scenario = _load_scenario(args.scene, args)
-    out = Path(args.out)
-    if out.exists() and not args.force:
-        raise CliError(f"--out {out} exists; choose a new path or pass --force to replace it")
-    path = record_log(scenario, out, progress=sys.stderr.isatty())
+    path = record_log(scenario, Path(args.out), progress=sys.stderr.isatty(), overwrite=args.force)
     print(f"wrote sensor log {path}")
     return 0
 

@@ -6,6 +6,7 @@ metrics.json, estimate.tum, groundtruth.tum, odometry.tum, trajectory.png, confi
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import time
@@ -18,10 +19,13 @@ import numpy as np
 import tomli_w
 
 from simimap.methods import MapPrior
+from simimap.bev import BevConfig
+from simimap.geo import GeoFrame, GeoRaster, MapCanvas, gnss_pose_map
+from simimap.logio import Log
 from simimap.metrics import localization_metrics
 from simimap.pipeline import Localizer, PipelineConfig, RunRecord
 from simimap.trajectory import plot_trajectories, write_tum
-from simimap.types import Frame, Pose2, SensorRig, TruthState, pose2_from_matrix
+from simimap.types import Frame, Modality, Pose2, SensorRig, TruthState, pose2_from_matrix
 
 log = logging.getLogger(__name__)
 
@@ -192,3 +196,80 @@ def write_all(
         )
         (out_dir / "comparison.json").write_text(json.dumps([r.metrics for r in results], indent=2) + "\n")
     return results
+
+
+# ---------------------------------------------------------------------------------------------- map prior files
+
+PRIOR_IMAGE = "satellite.png"
+PRIOR_META = "prior.json"
+
+
+def prior_attachments(satellite: GeoRaster, route_xy_map_m: np.ndarray) -> dict[str, bytes]:
+    """The map prior (satellite orthophoto + georeference + planned route) as files for a sensor log."""
+    import cv2
+
+    ok, png = cv2.imencode(".png", np.ascontiguousarray(satellite.pixels[..., ::-1]))
+    if not ok:
+        raise ValueError("could not encode the satellite map as PNG")
+    meta = {
+        "canvas": dataclasses.asdict(satellite.canvas),
+        "geo": dataclasses.asdict(satellite.geo),
+        "route_xy_map_m": np.asarray(route_xy_map_m).tolist(),
+    }
+    return {PRIOR_IMAGE: png.tobytes(), PRIOR_META: json.dumps(meta).encode()}
+
+
+def prior_from_log(log_: Log) -> tuple[GeoRaster, np.ndarray]:
+    """(satellite GeoRaster, route (N,2)) stored in a sensor log by `prior_attachments`."""
+    import cv2
+
+    meta = json.loads(log_.attachment(PRIOR_META))
+    px = cv2.imdecode(np.frombuffer(log_.attachment(PRIOR_IMAGE), np.uint8), cv2.IMREAD_COLOR)
+    if px is None:
+        raise ValueError(f"{log_.path}: the satellite map attachment is not a readable PNG")
+    sat = GeoRaster(np.ascontiguousarray(px[..., ::-1]), MapCanvas(**meta["canvas"]), GeoFrame(**meta["geo"]))
+    return sat, np.asarray(meta["route_xy_map_m"], dtype=np.float64)
+
+
+def build_prior(satellite: GeoRaster, route_xy_map_m: np.ndarray, methods: Sequence[str],
+                cache_dir: Path | None) -> MapPrior:
+    """The MapPrior the methods need; the satellite similarity map only when SimiMapPose runs (cached)."""
+    sat_sim = None
+    if "simimappose" in methods:
+        from simimap.similarity import satellite_similarity
+
+        sat_sim = satellite_similarity(satellite, route_xy_map_m, cache_dir=cache_dir)
+    return MapPrior(satellite, route_xy_map_m, sat_sim)
+
+
+def run_replay(log_path: Path, methods: Sequence[str], out_dir: Path, cache_dir: Path | None = None,
+               progress: bool = False, cfg: PipelineConfig | None = None) -> str:
+    """Localize a recorded sensor log (no simulator). Ground truth for scoring: the log's truth when it has
+    it, else its GNSS/INS fixes (as in the paper). Starts from the first GNSS fix."""
+    from simimap.logio import read_log
+
+    lg = read_log(log_path)
+    sat, route = prior_from_log(lg)
+    prior = build_prior(sat, route, methods, cache_dir)
+    frames = lg.frames()
+    first = lg.frame(0)
+    if first.gnss is None:
+        raise ValueError(f"{log_path}: the first frame has no GNSS fix to start from; record with GNSS at the start")
+    init = gnss_pose_map(first.gnss, sat.geo)
+    meta = lg.metadata
+    if cfg is None:
+        night = meta.get("scenario", {}).get("drive", {}).get("time_of_day") == "night"
+        cfg = PipelineConfig(bev=BevConfig(modality=Modality.IR if night else Modality.RGB))
+    loc = localize(frames, lg.rig, prior, methods, cfg, init, first.t_s - 1e-6, len(lg), progress)
+    if len(loc.record.truth) == loc.record.frames:
+        gt = truth_xy_yaw(loc.record.truth)
+        gt_z = np.array([s.T_map_base[2, 3] for s in loc.record.truth])
+    else:
+        if any(g is None for g in loc.record.gnss):
+            raise ValueError(f"{log_path}: the log has neither truth nor a GNSS fix in every frame to score against")
+        gt = np.array([gnss_pose_map(g, sat.geo).as_array() for g in loc.record.gnss])
+        gt_z = None
+    scene = meta.get("scenario", {}).get("name", Path(log_path).name)
+    config = {"log": str(log_path), "localization": cfg.model_dump(mode="json"), "methods": list(methods)}
+    results = write_all(out_dir, loc, scene, gt, gt_z, init, config, None, route)
+    return summary_table(results, f"replay of {log_path}: {loc.record.frames} frames; results in {out_dir}")

@@ -74,7 +74,7 @@ def test_smoke_run_writes_the_output_contract(smoke_run):
         metrics = json.loads((d / "metrics.json").read_text())
         assert METRIC_KEYS <= set(metrics), METRIC_KEYS - set(metrics)
         assert metrics["method"] == method and metrics["scene"] == "smoke"
-        rows = (d / "estimate.tum").read_text().strip().splitlines()
+        rows = [r for r in (d / "estimate.tum").read_text().splitlines() if r and not r.startswith("#")]
         assert len(rows) == metrics["frames"] and len(rows[0].split()) == 8
 
 
@@ -87,3 +87,28 @@ def test_smoke_run_localizes(smoke_run):
     assert not simi["diverged"]
     assert simi["ate_m"] < 3.0, simi
     assert simi["lpe_m"] < 1.5, simi
+
+
+def test_record_then_replay_matches_the_live_run(tmp_path):
+    """A recorded log replays to exactly the estimates of the live run (odometry: no map needed)."""
+    log_dir = tmp_path / "log"
+    rec = simimap("record", "smoke", "--max-duration", "1.5", "--out", str(log_dir))
+    assert rec.returncode == 0, rec.stderr[-2000:]
+    rep = simimap("replay", str(log_dir), "--method", "odometry", "--out", str(tmp_path / "replay"))
+    assert rep.returncode == 0, rep.stderr[-2000:]
+    live = simimap("run", "smoke", "--max-duration", "1.5", "--method", "odometry", "--out", str(tmp_path / "live"))
+    assert live.returncode == 0, live.stderr[-2000:]
+    a = (tmp_path / "replay" / "estimate.tum").read_text()
+    b = (tmp_path / "live" / "estimate.tum").read_text()
+    assert a == b
+    assert 15 <= len([r for r in a.splitlines() if not r.startswith("#")]) <= 16
+
+
+def test_replay_without_the_simulator_importable():
+    """`simimap replay` must not need MuJoCo: its modules import neither sim nor mujoco."""
+    code = (
+        "import sys; import simimap.experiment, simimap.logio, simimap.cli; "
+        "print(sorted(m for m in ('sim', 'mujoco', 'gymnasium') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert out.stdout.strip() == "[]"

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from sim.log import LogError, frames_equal, read_log, write_log
+from simimap.logio import LogError, frames_equal, read_log, write_log
 from simimap.types import (
     CameraImage,
     CameraModel,
