@@ -361,3 +361,51 @@ def test_orthophoto_tiles_match_the_whole(smoke):
     ).astype(int)
     diff = np.abs(whole - tiled)
     assert diff.max() <= 2 and (diff == 0).mean() > 0.999  # no seams where tiles meet
+
+
+def test_geotiff_orthophoto_is_read_in_place(smoke, tmp_path):
+    """A real orthophoto (a synthetic GeoTIFF whose colour encodes its UTM position) lands where it is."""
+    rasterio = pytest.importorskip("rasterio")
+    from rasterio.transform import from_origin
+
+    sat = satellite_canvas(smoke)
+    e0, n1 = smoke.geo.map_to_utm(np.array([sat.x_min_m - 20.0, sat.y_max_m + 20.0]))
+    width_m, height_m = sat.x_max_m - sat.x_min_m + 40.0, sat.y_max_m - sat.y_min_m + 40.0
+    px = 0.5
+    cols, rows = int(width_m / px), int(height_m / px)
+    e = e0 + (np.arange(cols) + 0.5) * px
+    n = n1 - (np.arange(rows) + 0.5) * px
+    img = (
+        np.stack(
+            [
+                np.broadcast_to(0.7 * (e - e0), (rows, cols)),
+                np.broadcast_to(0.7 * (n1 - n)[:, None], (rows, cols)),
+                np.full((rows, cols), 100.0),
+            ]
+        )
+        .round()
+        .astype(np.uint8)
+    )
+    path = tmp_path / "ortho.tif"
+    with rasterio.open(
+        path,
+        "w",
+        driver="GTiff",
+        width=cols,
+        height=rows,
+        count=3,
+        dtype="uint8",
+        crs=f"EPSG:{smoke.geo.epsg}",
+        transform=from_origin(e0, n1, px, px),
+    ) as dst:
+        dst.write(img)
+    world = generate_world(smoke.scenario.with_overrides(**{"satellite.geotiff_path": str(path)}))
+    real = satellite_map(world)
+    assert real.canvas == sat and real.pixels.shape == (*sat.shape, 3)
+    xs, ys = sat.pixel_centers_map_m()
+    en = smoke.geo.map_to_utm(np.stack(np.meshgrid(xs[::37], ys[::37]), axis=-1).reshape(-1, 2))
+    got = real.pixels[::37, ::37].reshape(-1, 3).astype(float)
+    want_r, want_g = 0.7 * (en[:, 0] - e0), 0.7 * (n1 - en[:, 1])
+    assert np.abs(got[:, 0] - want_r).max() <= 1.5 and np.abs(got[:, 1] - want_g).max() <= 1.5
+    assert abs(np.mean(got[:, 0] - want_r)) < 0.3 and abs(np.mean(got[:, 1] - want_g)) < 0.3
+    assert (got[:, 2] == 100).all()

@@ -2,7 +2,7 @@
 
 Written into out_dir:
   satellite.png          the orthophoto at satellite.m_per_px, north-up (streamed band by band: memory stays
-                         one band of tiles, whatever the map size)
+                         one band of tiles, whatever the map size); the real one if satellite.geotiff_path
   satellite.json         georeference: EPSG, GDAL affine (pixel corners, UTM metres), size, map-frame origin
   satellite.pgw, .prj    the same as an ESRI world file + WKT, so GIS tools place the PNG
   route.geojson          the route (and every trail) in WGS84 lon/lat, through pyproj
@@ -27,7 +27,7 @@ from pyproj import CRS
 from sim.scenario import Season, TimeOfDay
 from sim.world.appearance import render_ground
 from sim.world.model import TrailKind, World
-from sim.world.orthophoto import TILE_PX, render_orthophoto, satellite_canvas
+from sim.world.orthophoto import TILE_PX, render_orthophoto, satellite_canvas, satellite_map
 from simimap.geo import MapCanvas
 from simimap.types import Modality
 
@@ -154,9 +154,15 @@ def preview_panels(world: World, center_xy_map_m: np.ndarray | None = None) -> d
     c = preview_place(world) if center_xy_map_m is None else np.asarray(center_xy_map_m)
     n = int(PREVIEW_SIZE_M / PREVIEW_M_PER_PX)
     canvas = MapCanvas.around(c, n, PREVIEW_M_PER_PX)
-    sat = satellite_canvas(world)
-    sat_view = render_orthophoto(world, MapCanvas.around(c, int(PREVIEW_SIZE_M / sat.m_per_px), sat.m_per_px))
-    panels = {"satellite": cv2.resize(sat_view, (n, n), interpolation=cv2.INTER_LINEAR)}
+    if world.scenario.satellite.geotiff_path:  # the real orthophoto, resampled onto the preview canvas
+        real = satellite_map(world)
+        xs, ys = canvas.pixel_centers_map_m()
+        cr = real.canvas.map_to_px(np.stack(np.meshgrid(xs, ys), axis=-1)).astype(np.float32)
+        panels = {"satellite": cv2.remap(real.pixels, cr[..., 0], cr[..., 1], cv2.INTER_LINEAR)}
+    else:
+        sat = satellite_canvas(world)
+        view = render_orthophoto(world, MapCanvas.around(c, int(PREVIEW_SIZE_M / sat.m_per_px), sat.m_per_px))
+        panels = {"satellite": cv2.resize(view, (n, n), interpolation=cv2.INTER_LINEAR)}
     for s in Season:
         panels[s.value] = render_ground(world, canvas, s, TimeOfDay.DAY, Modality.RGB)
     drive = world.scenario.drive.season
@@ -183,6 +189,13 @@ def export_world(world: World, out_dir: str | Path) -> list[Path]:
     factor = max(1, math.ceil(max(canvas.width_px, canvas.height_px) / PREVIEW_MAX_PX))
     band = (TILE_PX // factor) * factor
     small = np.zeros((math.ceil(canvas.height_px / factor), math.ceil(canvas.width_px / factor), 3), np.uint8)
+    real = satellite_map(world) if world.scenario.satellite.geotiff_path else None  # a real orthophoto
+
+    def block(c0: int, r0: int, w: int, h: int) -> np.ndarray:
+        if real is not None:
+            return real.pixels[r0 : r0 + h, c0 : c0 + w]
+        return render_orthophoto(world, canvas.sub_canvas(c0, r0, w, h))
+
     png = PngStreamWriter(out / "satellite.png", canvas.width_px, canvas.height_px)
     try:
         for r0 in range(0, canvas.height_px, band):
@@ -190,7 +203,7 @@ def export_world(world: World, out_dir: str | Path) -> list[Path]:
             rows = np.empty((h, canvas.width_px, 3), np.uint8)
             for c0 in range(0, canvas.width_px, band):
                 w = min(band, canvas.width_px - c0)
-                rows[:, c0 : c0 + w] = render_orthophoto(world, canvas.sub_canvas(c0, r0, w, h))
+                rows[:, c0 : c0 + w] = block(c0, r0, w, h)
             png.write_rows(rows)
             sh, sw = math.ceil(h / factor), small.shape[1]
             small[r0 // factor : r0 // factor + sh] = cv2.resize(rows, (sw, sh), interpolation=cv2.INTER_AREA)
