@@ -38,23 +38,30 @@ COVER_NODE_M = 1.0  # land-cover fields are smooth: evaluated on a 1 m world-ali
 _FIELDS = ("water", "rock", "forest", "soil", "shrub")
 
 
-def _field_specs(seed: int) -> dict[str, tuple[Fbm, Fbm]]:
-    """(patch field, edge-jitter field) per class; scores are patch + 0.12 x jitter."""
-    cells = {"water": 55.0, "rock": 9.0, "forest": 70.0, "soil": 14.0, "shrub": 22.0}
+_CELLS_M = {"water": 55.0, "rock": 9.0, "forest": 70.0, "soil": 14.0, "shrub": 22.0}
+
+
+def _field_specs(seed: int) -> dict[str, tuple[Fbm, Fbm, float]]:
+    """(patch field, edge-jitter field, jitter amplitude) per class: score = patch + amplitude x jitter. The
+    amplitude scales with the patch size so that every class's edges wander by about 2-3 m (2.5 m cells)."""
     return {
-        k: (Fbm(c, 3, noise_seed(seed, k), gain=0.5), Fbm(2.5, 2, noise_seed(seed, k + "-edge"), gain=0.5))
-        for k, c in cells.items()
+        k: (
+            Fbm(c, 3, noise_seed(seed, k), gain=0.5),
+            Fbm(2.5, 2, noise_seed(seed, k + "-edge"), gain=0.5),
+            min(0.12, 1.6 / c),
+        )
+        for k, c in _CELLS_M.items()
     }
 
 
 def _scores_grid(seed: int, xn: np.ndarray, yn: np.ndarray) -> np.ndarray:
     specs = _field_specs(seed)
-    return np.stack([specs[k][0].grid(xn, yn) + 0.12 * specs[k][1].grid(xn, yn) for k in _FIELDS])
+    return np.stack([specs[k][0].grid(xn, yn) + specs[k][2] * specs[k][1].grid(xn, yn) for k in _FIELDS])
 
 
 def _scores_points(seed: int, xy: np.ndarray) -> np.ndarray:
     specs = _field_specs(seed)
-    return np.stack([specs[k][0].points(xy) + 0.12 * specs[k][1].points(xy) for k in _FIELDS])
+    return np.stack([specs[k][0].points(xy) + specs[k][2] * specs[k][1].points(xy) for k in _FIELDS])
 
 
 @functools.lru_cache(maxsize=16)
@@ -207,8 +214,8 @@ def water_grid(scenario: Scenario, canvas: MapCanvas, world_canvas: MapCanvas) -
     """(H,W) bool: where the water field puts ponds on `canvas` (before the trail clearance is applied), for
     the terrain to flatten them. world_canvas: the world's canvas (sets the class shares)."""
     xs, ys = canvas.pixel_centers_map_m()
-    patch, edge = _field_specs(scenario.seed)["water"]
-    score = coarse_grid(xs, ys, COVER_NODE_M, lambda xn, yn: patch.grid(xn, yn) + 0.12 * edge.grid(xn, yn))
+    patch, edge, amp = _field_specs(scenario.seed)["water"]
+    score = coarse_grid(xs, ys, COVER_NODE_M, lambda xn, yn: patch.grid(xn, yn) + amp * edge.grid(xn, yn))
     return score > _thresholds(scenario, world_canvas)[_FIELDS.index("water")]
 
 
