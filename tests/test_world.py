@@ -409,3 +409,16 @@ def test_geotiff_orthophoto_is_read_in_place(smoke, tmp_path):
     assert np.abs(got[:, 0] - want_r).max() <= 1.5 and np.abs(got[:, 1] - want_g).max() <= 1.5
     assert abs(np.mean(got[:, 0] - want_r)) < 0.3 and abs(np.mean(got[:, 1] - want_g)) < 0.3
     assert (got[:, 2] == 100).all()
+
+
+def test_distractors_run_beside_the_route_and_side_trails_never_cross_it(default):
+    from scipy.spatial import cKDTree
+
+    route = cKDTree(default.route_xy_map_m)
+    for t in default.trails[1:]:
+        d = route.query(t.xy_map_m)[0]
+        if t.kind == TrailKind.PARALLEL:
+            # beside the route (12-35 m, less where it tapers in to join it), never further than 36 m
+            assert d.max() < 36.0 and np.median(d) > 6.0
+        else:
+            assert (d[25:] > 8.0).all()  # a junction, then away from the route for good
