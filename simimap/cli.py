@@ -57,23 +57,6 @@ def _prepare_out(out: Path, force: bool) -> Path:
     return out
 
 
-def _init_pose(frame, geo, scenario, rng) -> Pose2:
-    """The localizer's starting pose: the first GNSS fix (the paper's initialization) or, in an outage, the
-    simulator's pose; either way displaced by the scenario's initial error (init.position_error_m in a random
-    direction, +-init.yaw_error_deg), drawn from a seeded Generator. The truth is used only to *simulate* a
-    prior, as a real operator's rough knowledge would be."""
-    import numpy as np
-
-    from simimap.geo import gnss_pose_map
-    from simimap.types import Pose2, pose2_from_matrix
-
-    base = gnss_pose_map(frame.gnss, geo) if frame.gnss is not None else pose2_from_matrix(frame.truth.T_map_base)
-    heading = rng.uniform(-np.pi, np.pi)
-    d = scenario.init.position_error_m
-    yaw_err = np.deg2rad(scenario.init.yaw_error_deg) * rng.choice([-1.0, 1.0])
-    return Pose2(base.x_m + d * np.cos(heading), base.y_m + d * np.sin(heading), base.yaw_rad + yaw_err)
-
-
 def pipeline_config_for(scenario, overrides: dict | None = None):
     """The localization config for a scenario: IR cameras for the BEV at night (paper §III-B)."""
     from simimap.bev import BevConfig
@@ -103,7 +86,7 @@ def run_simulated(
     from sim.simulation import Simulation
     from sim.world.generate import generate_world
     from sim.world.orthophoto import satellite_map
-    from simimap.experiment import build_prior, localize, summary_table, truth_xy_yaw, write_all
+    from simimap.experiment import build_prior, initial_pose, localize, summary_table, truth_xy_yaw, write_all
 
     t_start = time.perf_counter()
     world = generate_world(scenario)
@@ -124,8 +107,8 @@ def run_simulated(
 
     stream = frames()
     first = next(stream)
-    rng = np.random.default_rng([scenario.seed, 0x1A1])
-    init = _init_pose(first, world.geo, scenario, rng)
+    init = initial_pose(first, world.geo, scenario.init.position_error_m, scenario.init.yaw_error_deg,
+                        scenario.seed)
     duration = world_route_duration_s(world, scenario)
     total = int(duration * scenario.sensors.lidar.rate_hz)
 

@@ -51,6 +51,24 @@ class MethodResult:
     out_dir: Path
 
 
+def initial_pose(frame: Frame, geo: GeoFrame, position_error_m: float, yaw_error_deg: float, seed: int) -> Pose2:
+    """The localizer's starting pose: the first frame's GNSS fix (the paper's initialization) — or, in an
+    outage, the recorded truth — displaced by a given initial error (position_error_m in a random direction,
+    +-yaw_error_deg) drawn from a Generator seeded with `seed`. Using truth here only *simulates* a rough prior,
+    as an operator's knowledge would be; the methods never see it."""
+    if frame.gnss is not None:
+        base = gnss_pose_map(frame.gnss, geo)
+    elif frame.truth is not None:
+        base = pose2_from_matrix(frame.truth.T_map_base)
+    else:
+        raise ValueError("the first frame has neither a GNSS fix nor truth to start from")
+    rng = np.random.default_rng([seed, 0x1A1])
+    heading = rng.uniform(-np.pi, np.pi)
+    yaw_err = np.deg2rad(yaw_error_deg) * rng.choice([-1.0, 1.0])
+    return Pose2(base.x_m + position_error_m * np.cos(heading), base.y_m + position_error_m * np.sin(heading),
+                 base.yaw_rad + yaw_err)
+
+
 def truth_xy_yaw(truth: Sequence[TruthState]) -> np.ndarray:
     """(N,3) [x_m, y_m, yaw_rad] of truth states."""
     return np.array([pose2_from_matrix(s.T_map_base).as_array() for s in truth])
@@ -253,10 +271,11 @@ def run_replay(log_path: Path, methods: Sequence[str], out_dir: Path, cache_dir:
     prior = build_prior(sat, route, methods, cache_dir)
     frames = lg.frames()
     first = lg.frame(0)
-    if first.gnss is None:
-        raise ValueError(f"{log_path}: the first frame has no GNSS fix to start from; record with GNSS at the start")
-    init = gnss_pose_map(first.gnss, sat.geo)
     meta = lg.metadata
+    # a simulated log carries its scenario: start with the same initial error as the live run did
+    init_cfg = meta.get("scenario", {}).get("init", {})
+    init = initial_pose(first, sat.geo, init_cfg.get("position_error_m", 0.0), init_cfg.get("yaw_error_deg", 0.0),
+                        int(meta.get("seed", 0)))
     if cfg is None:
         night = meta.get("scenario", {}).get("drive", {}).get("time_of_day") == "night"
         cfg = PipelineConfig(bev=BevConfig(modality=Modality.IR if night else Modality.RGB))
