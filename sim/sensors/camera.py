@@ -19,9 +19,9 @@ import threading
 import mujoco
 import numpy as np
 
-from sim.scenario import CameraConfig
+from sim.scenario import CameraConfig, TimeOfDay
 from sim.ugv import constants as C
-from sim.world.build import Scene, camera_intrinsics, camera_pose_base
+from sim.world.build import R_MJCAM_CV, Scene, camera_intrinsics, camera_pose_base
 from simimap.types import CameraImage, CameraModel, Modality
 
 log = logging.getLogger(__name__)
@@ -138,12 +138,38 @@ class CameraRig:
             scn.nlight = 0  # emissive thermal materials only: no reflected light
             scn.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0  # the sky is cold: black background
         else:
-            scn.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 1
+            # MuJoCo's skybox costs ~25 % of a frame (a full-screen textured pass): draw none and paint the
+            # background (exactly black: no lit surface is, with the sun's ambient term) with the sky's
+            # gradient by each pixel's elevation. At night the sky is black anyway.
+            scn.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
         px = v.render()
         if cm.modality is Modality.IR:
             grey = px.mean(axis=2).astype(np.uint8)
             px = np.repeat(grey[..., None], 3, axis=2)
+        elif self.scene.time_of_day is TimeOfDay.DAY:
+            self._paint_sky(px, data.cam_xmat[cid].reshape(3, 3))
         return px
+
+    def _paint_sky(self, px: np.ndarray, R_map_mjcam: np.ndarray) -> None:
+        """Fill the background pixels of a day RGB image (in place) with the sky gradient."""
+        bg = ~px.any(axis=2)
+        if not bg.any():
+            return
+        rays = self._rays_cv()[bg]  # (N,3) unit rays in OpenCV camera axes
+        up_cv = (R_map_mjcam @ R_MJCAM_CV)[2]  # map z axis expressed in the camera's OpenCV axes
+        t = np.sqrt(np.clip(rays @ up_cv, 0.0, 1.0))[:, None]
+        top = np.asarray(self.scene.sky_top_rgb) * 255.0
+        hor = np.asarray(self.scene.sky_horizon_rgb) * 255.0
+        px[bg] = (hor + t * (top - hor)).astype(np.uint8)
+
+    def _rays_cv(self) -> np.ndarray:
+        """(H,W,3) unit viewing rays of the pixels in OpenCV camera axes (cached)."""
+        if getattr(self, "_rays", None) is None:
+            K = self.models[0].K
+            u, v = np.meshgrid(np.arange(self.cfg.width_px), np.arange(self.cfg.height_px))
+            d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(u.shape)], axis=-1)
+            self._rays = d / np.linalg.norm(d, axis=-1, keepdims=True)
+        return self._rays
 
     def render(
         self, data: mujoco.MjData, t_s: float, names: tuple[str, ...] | None = None

@@ -79,6 +79,7 @@ class SceneConfig(Config):
     sun_azimuth_deg: float = 135.0  # counter-clockwise from east (135 = from the north-west)
     texture_block_m: float = 200.0  # render_ground is called on blocks of this size (then cut into tiles)
     texture_slots: int = 200  # streamed tile textures per modality (GL contexts hold at most 1000 textures)
+    msaa_samples: int = 0  # offscreen multisampling: 4 costs ~40 % more per image on llvmpipe
     render_terrain: bool = True  # False: no render tiles or ground textures (no cameras; builds in seconds)
     physics_objects_m: float = 30.0  # objects within this distance of the route collide (physics model)
 
@@ -124,6 +125,8 @@ class Scene:
     hfield_z0_m: float  # height of normalized elevation 0
     hfield_zrange_m: float  # size[2]
     hfield_center_xy_m: np.ndarray  # (2,) current window centre
+    sky_top_rgb: tuple[float, float, float] = (0.35, 0.55, 0.85)  # zenith colour (0-1)
+    sky_horizon_rgb: tuple[float, float, float] = (0.78, 0.84, 0.9)
     _tile_tree: cKDTree | None = None
     _obj_tree: cKDTree | None = None
     _visible: np.ndarray | None = None  # geom ids now in GROUP_VISIBLE
@@ -446,6 +449,7 @@ def build_scene(
     vis.headlight.diffuse = [0.0, 0.0, 0.0]
     vis.headlight.specular = [0.0, 0.0, 0.0]
     vis.quality.shadowsize = 0
+    vis.quality.offsamples = cfg.msaa_samples
     cam_cfg = sensors.camera
     vis.global_.offwidth = max(640, cam_cfg.width_px)
     vis.global_.offheight = max(480, cam_cfg.height_px)
@@ -735,6 +739,8 @@ def build_scene(
         hfield_z0_m=z0,
         hfield_zrange_m=zrange,
         hfield_center_xy_m=np.array([np.inf, np.inf]),
+        sky_top_rgb=tuple(sky_top),
+        sky_horizon_rgb=tuple(sky_horizon),
     )
     scene._tile_tree = cKDTree(scene.tile_xy_map_m) if len(tile_ids) else None
     scene._obj_tree = cKDTree(scene.obj_xy_map_m) if len(obj_ids) else None
