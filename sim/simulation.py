@@ -115,7 +115,8 @@ class Simulation:
             T_base_imu=T_base_imu,
             imu_rate_hz=s.imu.rate_hz,
         )
-        self.reset(seed)
+        self._seed = scenario.seed if seed is None else int(seed)
+        self.reset(self._seed)
 
     # --- public API ----------------------------------------------------------------------------------------
     @property
@@ -150,10 +151,14 @@ class Simulation:
         return self._last_ctrl.cross_track_m if self._last_ctrl else 0.0
 
     def reset(self, seed: int | None = None) -> None:
-        """Put the vehicle at the route start (at rest on its suspension) and restart every sensor stream."""
+        """Put the vehicle at the route start (at rest on its suspension) and restart every sensor stream.
+
+        seed: the new seed of every random stream; None reuses the last one (the same run again).
+        """
         from sim.sensors.imu import ImuModel
 
-        seed = self.scenario.seed if seed is None else int(seed)
+        seed = self._seed if seed is None else int(seed)
+        self._seed = seed
         ss = np.random.SeedSequence(seed)
         lidar_ss, imu_ss, gnss_ss, drive_ss = ss.spawn(4)
         self._rng_lidar = np.random.default_rng(lidar_ss)

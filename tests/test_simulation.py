@@ -114,3 +114,32 @@ def test_bad_command_is_rejected(world):
     sim = Simulation(_scenario(), world=world, seed=0)
     with pytest.raises(ValueError, match="finite"):
         sim.step_frame(command=(np.nan, 1.0))
+
+
+def test_imu_integrates_to_the_true_motion(world):
+    """Oracle: the gyro integrates to the true heading change, the accelerometer (minus gravity) to the true
+    velocity change, over 3 s of driving through a bend (IMU noise and bias are small at this horizon)."""
+    from scipy.spatial.transform import Rotation
+
+    sim = Simulation(_scenario(), world=world, seed=2)
+    for _ in range(10):
+        sim.step_frame()  # get going
+    frames = [sim.step_frame() for _ in range(30)]
+    gyro = np.concatenate([f.imu.gyro_rad_s for f in frames])
+    accel = np.concatenate([f.imu.accel_m_s2 for f in frames])
+    dt = 1.0 / sim.scenario.sensors.imu.rate_hz
+    R_start = frames[0].truth.T_map_base[:3, :3]
+    R_end = frames[-1].truth.T_map_base[:3, :3]
+    # integrate the body rates (IMU axes = base axes) from the first frame's end
+    R = R_start.copy()
+    a_map = []
+    for w, a in zip(gyro[20:], accel[20:], strict=True):
+        R = R @ Rotation.from_rotvec(w * dt).as_matrix()
+        a_map.append(R @ a - [0.0, 0.0, 9.81])
+    dyaw_true = np.arctan2(R_end[1, 0], R_end[0, 0]) - np.arctan2(R_start[1, 0], R_start[0, 0])
+    dyaw_imu = np.arctan2(R[1, 0], R[0, 0]) - np.arctan2(R_start[1, 0], R_start[0, 0])
+    assert abs(dyaw_true) > 0.05  # the window has a bend in it
+    assert abs(dyaw_imu - dyaw_true) < 0.01
+    dv_true = frames[-1].truth.v_map_m_s - frames[0].truth.v_map_m_s
+    dv_imu = np.sum(a_map, axis=0) * dt
+    np.testing.assert_allclose(dv_imu, dv_true, atol=0.15)
