@@ -15,6 +15,7 @@ from the Generator given at reset.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -105,11 +106,11 @@ class UgvDrive:
         a = min(dt_s / self.steer_lag_s, 1.0)
         self._steer_state += a * (float(steer_rad) - self._steer_state)
         if self._rng is not None:  # exact OU discretisation
-            phi = np.exp(-dt_s / self.steer_offset_tau_s)
-            self._offset = phi * self._offset + self.steer_offset_std_rad * np.sqrt(1 - phi**2) * float(
+            phi = math.exp(-dt_s / self.steer_offset_tau_s)
+            self._offset = phi * self._offset + self.steer_offset_std_rad * math.sqrt(1 - phi**2) * float(
                 self._rng.standard_normal()
             )
-        delta = float(np.clip(self._steer_state + self._offset, -g.max_steer_rad, g.max_steer_rad))
+        delta = _clip(self._steer_state + self._offset, g.max_steer_rad)
         # Ackermann: both front wheels point at the same turning centre on the rear axle line.
         if abs(delta) < 1e-4:
             left = right = delta
@@ -122,10 +123,10 @@ class UgvDrive:
 
         v = self.forward_speed(data)
         up = self.accel_m_s2 if abs(speed_m_s) > abs(self._v_ref) else self.brake_m_s2
-        self._v_ref += float(np.clip(speed_m_s - self._v_ref, -up * dt_s, up * dt_s))
+        self._v_ref += _clip(speed_m_s - self._v_ref, up * dt_s)
         speed_m_s = self._v_ref
         err = speed_m_s - v
-        self._integral = float(np.clip(self._integral + err * dt_s, -self.i_limit_m_s, self.i_limit_m_s))
+        self._integral = _clip(self._integral + err * dt_s, self.i_limit_m_s)
         if abs(speed_m_s) < 0.05:
             self._integral = 0.0  # parked: hold the wheels
         v_set = speed_m_s + self.kp_speed * err + self.ki_speed * self._integral
@@ -134,11 +135,16 @@ class UgvDrive:
         # each wheel's path radius relative to the rear-axle turning centre
         if np.isfinite(radius):
             half = g.track_m / 2
-            r_front_l = np.hypot(radius - half, g.wheelbase_m)
-            r_front_r = np.hypot(radius + half, g.wheelbase_m)
+            r_front_l = math.hypot(radius - half, g.wheelbase_m)
+            r_front_r = math.hypot(radius + half, g.wheelbase_m)
             r_rear_l, r_rear_r = abs(radius - half), abs(radius + half)
             r_ref = abs(radius)
             scale = np.array([r_front_l, r_front_r, r_rear_l, r_rear_r]) / max(r_ref, 1e-6)
         else:
             scale = np.ones(4)
         data.ctrl[self._drive] = v_set * scale / g.wheel_radius_m
+
+
+def _clip(x: float, limit: float) -> float:
+    """x clipped to [-limit, limit] (a scalar: np.clip costs ~10 us a call in this 400 Hz loop)."""
+    return float(min(max(x, -limit), limit))
