@@ -219,7 +219,9 @@ class _MatchingMethod:
         pose, cov = self.pf.estimate()
         if self.cfg.path_matching.enabled:
             std = float(np.sqrt(max(np.linalg.eigvalsh(cov[:2, :2]).max(), 0.0)))
-            corr = self.path_matcher.update(frame.t_s, pose, trusted=std <= self.cfg.path_matching.max_std_m)
+            corr = self.path_matcher.update(
+                frame.t_s, pose, trusted=std <= self.cfg.path_matching.max_std_m, odom_pose=self._odom_pose
+            )
             if corr is not None:
                 self.pf.set_particles(corr.apply_to_particles(self.pf.state.particles), self.pf.state.weights)
                 self.path_matcher.apply_to_history(corr)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -48,9 +49,11 @@ class PathMatchingConfig(Config):
     min_gain: float = Field(0.02, ge=0.0)  # relative overlap increase needed to apply a correction
     gain: float = Field(1.0, gt=0.0, le=1.0)  # fraction of the found correction applied
     tie_tolerance: float = Field(0.003, ge=0.0)  # shifts scoring within this fraction of the best are ties
-    max_std_m: float = Field(
-        1.0, gt=0.0
-    )  # estimates with a larger 1-sigma position spread restart the window
+    # estimates with a larger 1-sigma position spread restart the window
+    max_std_m: float = Field(1.0, gt=0.0)
+    # "estimate": the window is the filter's past estimates (the paper); "odometry": the odometry's path over
+    # the window, placed at the current estimate (rigid, free of the filter's jitter and convergence history)
+    trajectory_source: Literal["estimate", "odometry"] = "estimate"
 
 
 @dataclass(frozen=True)
@@ -234,27 +237,42 @@ class PathMatcher:
     def reset(self) -> None:
         self._t: list[float] = []
         self._xy: list[np.ndarray] = []
+        self._odom: list[Pose2] = []
         self._t_last = -np.inf
         self.corrections: list[PathCorrection] = []
 
-    def update(self, t_s: float, pose: Pose2, trusted: bool = True) -> PathCorrection | None:
-        """Record the estimate; every interval_s return a non-identity correction (or None).
+    def update(
+        self, t_s: float, pose: Pose2, trusted: bool = True, odom_pose: Pose2 | None = None
+    ) -> PathCorrection | None:
+        """Record the estimate (and the odometry-frame pose, needed for trajectory_source="odometry"); every
+        interval_s return a non-identity correction (or None).
 
         `trusted=False` (e.g. a filter that has not converged) discards the history: a window that still holds
         the initial, metres-off estimates would be bent, not moved, onto the route.
         """
+        use_odom = self.cfg.trajectory_source == "odometry"
+        if use_odom and odom_pose is None:
+            raise ValueError('trajectory_source="odometry" needs odom_pose in every PathMatcher.update call')
         if not trusted:
             self._t.clear()
             self._xy.clear()
+            self._odom.clear()
             return None
         self._t.append(float(t_s))
         self._xy.append(np.array([pose.x_m, pose.y_m]))
+        if use_odom:
+            self._odom.append(odom_pose)
         if self._t_last == -np.inf:
             self._t_last = float(t_s)
         if t_s - self._t_last < self.cfg.interval_s:
             return None
         self._t_last = float(t_s)
-        traj = _trim_window(np.asarray(self._xy), self.cfg.window_m)
+        if use_odom:
+            now = self._odom[-1]
+            xy = np.array([[q.x_m, q.y_m] for q in (pose.compose(now.between(o)) for o in self._odom)])
+        else:
+            xy = np.asarray(self._xy)
+        traj = _trim_window(xy, self.cfg.window_m)
         if len(traj) < 3 or np.sum(np.linalg.norm(np.diff(traj, axis=0), axis=1)) < self.cfg.min_window_m:
             return None
         corr = align_trajectory(traj, self.route, self.cfg)
@@ -271,6 +289,6 @@ class PathMatcher:
         return corr
 
     def apply_to_history(self, corr: PathCorrection) -> None:
-        """Move the stored trajectory with the correction (so the next window does not re-count it)."""
+        """Move the stored estimates with the correction (so the next window does not re-count it)."""
         if self._xy:
             self._xy = list(corr.apply_xy(np.asarray(self._xy)))

@@ -97,3 +97,32 @@ def test_bad_inputs():
         PathMatcher(np.zeros((1, 2)), PathMatchingConfig())
     with pytest.raises(ValueError, match="at least 2"):
         align_trajectory(np.zeros((1, 2)), _curvy_route(), PathMatchingConfig())
+
+
+def test_odometry_shaped_window():
+    """trajectory_source="odometry": the window is the odometry path placed at the current estimate, so a
+    jittery estimate history does not matter; only the current estimate's offset is corrected."""
+    route = _curvy_route()
+    cfg = PathMatchingConfig(interval_s=2.0, window_m=120.0, min_window_m=30.0, trajectory_source="odometry")
+    pm = PathMatcher(route, cfg)
+    rng = np.random.default_rng(0)
+    odom_frame = Pose2(7.0, -3.0, 0.4)  # the odometry frame's origin and heading are arbitrary
+    got = None
+    for i in range(0, 200):
+        s = 60.0 + 0.5 * i
+        y = np.interp(s, route[:, 0], route[:, 1])
+        y2 = np.interp(s + 0.5, route[:, 0], route[:, 1])
+        truth = Pose2(s, y, float(np.arctan2(y2 - y, 0.5)))
+        odom = odom_frame.compose(Pose2(0, 0, 0).between(truth))  # truth in the odometry frame (no drift)
+        est = Pose2(s + rng.normal(0, 0.5), y + 2.0 + rng.normal(0, 0.5), truth.yaw_rad)  # jittery, 2 m north
+        c = pm.update(i * 0.1, est, odom_pose=odom)
+        if c is not None:
+            got = (est, truth, c)
+            break
+    assert got is not None
+    est, truth, c = got
+    fixed = c.apply_to_pose(est)
+    before = np.hypot(est.x_m - truth.x_m, est.y_m - truth.y_m)
+    assert np.hypot(fixed.x_m - truth.x_m, fixed.y_m - truth.y_m) < min(0.5, 0.5 * before)
+    with pytest.raises(ValueError, match="odom_pose"):
+        PathMatcher(route, cfg).update(0.0, est)
