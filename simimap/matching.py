@@ -249,28 +249,37 @@ def _shift_sums(win, gm, mk, dr, dc, nch, num, ss):  # pragma: no cover - numba
 
 
 @numba.njit(fastmath=True, cache=True)
-def _shift_channel_sums(win, mk, dr, dc, nch, s1):  # pragma: no cover - numba
-    """s1[i, ch] = sum over the window view of shift i of mask · W[..., ch] (for the zero-mean option)."""
+def _shift_masked_sums(win, mk, dr, dc, out):  # pragma: no cover - numba
+    """out[i] = sum mask · win[dr_i:dr_i+H, dc_i:dc_i+W] for one channel: win (Hw, Ww), mk (H, W) float32."""
     n = dr.shape[0]
-    h, wc = mk.shape
-    w = wc // nch
+    h, w = mk.shape
     for i in range(n):
+        a = 0.0
         r0 = dr[i]
-        c0 = dc[i] * nch
-        for ch in range(nch):
-            s1[i, ch] = 0.0
+        c0 = dc[i]
         for r in range(h):
-            row = win[r0 + r, c0 : c0 + wc]
+            row = win[r0 + r, c0 : c0 + w]
             m = mk[r]
-            for c in range(w):
-                for ch in range(nch):
-                    s1[i, ch] += m[c * nch + ch] * row[c * nch + ch]
+            ra = np.float32(0.0)
+            for k in range(w):
+                ra += m[k] * row[k]
+            a += ra
+        out[i] = a
+
+
+def _shift_channel_sums(win: np.ndarray, mask: np.ndarray, dr: np.ndarray, dc: np.ndarray) -> np.ndarray:
+    """(n, C) per-channel sums of mask · W over each shifted view (zero-mean option); win (Hw,Ww,C)."""
+    out = np.empty((len(dr), win.shape[2]))
+    for ch in range(win.shape[2]):
+        _shift_masked_sums(np.ascontiguousarray(win[..., ch]), mask, dr, dc, out[:, ch])
+    return out
 
 
 @dataclass(frozen=True)
 class _Bev:
     gm: np.ndarray  # (H, W*C) float32 G·mask, channels interleaved
     mk: np.ndarray  # (H, W*C) float32 mask per channel
+    mask: np.ndarray  # (H, W) float32 mask
     nch: int
     gg: float  # sum of (G·mask)^2
     n_obs: int
@@ -295,6 +304,7 @@ def _prepare_bev(bev: np.ndarray, observed: np.ndarray, zero_mean: bool = False)
     return _Bev(
         np.ascontiguousarray(gm),
         np.ascontiguousarray(mk),
+        m,
         c,
         float(np.sum(gm.astype(np.float64) ** 2)),
         int(observed.sum()),
@@ -359,8 +369,7 @@ def _ncc_fast_prepared(
         flat = win.reshape(hw, ww * c)
         _shift_sums(flat, pb.gm, pb.mk, dr, dc, pb.nch, num, ss)
         if zero_mean:
-            s1 = np.empty((len(sel), pb.nch))
-            _shift_channel_sums(flat, pb.mk, dr, dc, pb.nch, s1)
+            s1 = _shift_channel_sums(win, pb.mask, dr, dc)
             out[sel] = _zncc_from_sums(num, ss, s1, pb.gg, pb.n_obs)
         else:
             out[sel] = _ncc_from_sums(num, pb.gg, np.maximum(ss, 0.0))
