@@ -11,7 +11,8 @@ Speed (per frame, `--particles` particles, a `--bev-px` square BEV at 0.2 m/px, 
 
 Accuracy (`--seeds` synthetic drives of `--frames` frames along a curvy route through a random trail network,
 odometry with a 3 % scale error and a yaw-rate bias, start 3-5 m and ~1 deg off): SimiMapPose with the
-particle-filter presets "paper" and "sharp", with and without path matching, and odometry alone.
+method presets "paper" (exactly the paper) and "tuned" (sharpened likelihood + zero-mean NCC), the filter
+presets "sharp" and "adaptive" with the paper's NCC, with and without path matching, and odometry alone.
 The BEV road similarity is a colour projection (the synthetic map's colours are a known mix of "trail" and
 "grass"), so this isolates the filter from the U-Net. ms_per_frame there is the whole method step (similarity
 projection + filter + path matching), measured under whatever else runs on the machine.
@@ -110,8 +111,12 @@ def speed(args, np) -> dict:
             pf.correct(lambda p: ncc_fast(raster, bev, obs, p, m, 0.2))
             return pf.estimate()
 
+        def zfast_fn(raster=raster, bev=bev, obs=obs, poses=poses):
+            return ncc_fast(raster, bev, obs, poses, m, 0.2, zero_mean=True)
+
         t_ref, ref = _time(ref_fn, args.repeats)
         t_fast, fast = _time(fast_fn, args.repeats)
+        t_zfast, _ = _time(zfast_fn, args.repeats)
         t_pf, _ = _time(step, args.repeats)
         diff = float(np.max(np.abs(np.asarray(fast) - np.asarray(ref))))
         out[name] = {
@@ -119,9 +124,10 @@ def speed(args, np) -> dict:
             "ncc_fast_ms": t_fast,
             "speedup": t_ref / t_fast,
             "max_abs_diff": diff,
+            "ncc_fast_zero_mean_ms": t_zfast,
             "pf_step_ms": t_pf,
         }
-        rows.append((name, t_ref, t_fast, t_ref / t_fast, diff, t_pf))
+        rows.append((name, t_ref, t_fast, t_ref / t_fast, diff, t_zfast, t_pf))
 
     s = np.arange(0.0, 600.0, 1.0)
     route = np.column_stack([s, 30.0 * np.sin(s / 40.0) + 10.0 * np.cos(s / 23.0)])
@@ -141,10 +147,10 @@ def speed(args, np) -> dict:
         f"\n## Localization cost per frame ({args.particles} particles, {args.bev_px}x{args.bev_px} BEV, "
         f"{args.threads} threads)\n"
     )
-    print("| image | NCC reference ms | NCC fast ms | speed-up | max abs diff | PF step ms |")
-    print("|---|---:|---:|---:|---:|---:|")
-    for name, a, b, r, d, p in rows:
-        print(f"| {name} | {a:.1f} | {b:.1f} | {r:.1f}x | {d:.1e} | {p:.1f} |")
+    print("| image | NCC reference ms | NCC fast ms | speed-up | max abs diff | fast ZNCC ms | PF step ms |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for name, a, b, r, d, z, p in rows:
+        print(f"| {name} | {a:.1f} | {b:.1f} | {r:.1f}x | {d:.1e} | {z:.1f} | {p:.1f} |")
     print(
         f"\npath matching: {t_pm:.1f} ms per call, every {pm_cfg.interval_s:g} s -> "
         f"{t_pm / frames_per_match:.2f} ms per frame amortized"
@@ -210,20 +216,21 @@ def _drive(np, seed: int, frames: int, bev_px: int):
 
 
 def accuracy(args, np) -> dict:
-    from simimap.methods import MethodConfig, NccConfig, OdometryOnly, SimiMapPose
+    from simimap.methods import METHOD_PRESETS, MethodConfig, NccConfig, OdometryOnly, SimiMapPose
     from simimap.metrics import localization_metrics
     from simimap.path_matching import PathMatchingConfig
 
+    off = PathMatchingConfig(enabled=False)
+    eq3 = NccConfig(zero_mean=False)
+    paper, tuned = METHOD_PRESETS["paper"], METHOD_PRESETS["tuned"]
     variants = {
         "odometry": None,
-        "paper": MethodConfig(pf_preset="paper", path_matching=PathMatchingConfig(enabled=False)),
-        "paper + path matching": MethodConfig(pf_preset="paper"),
-        "sharp": MethodConfig(pf_preset="sharp", path_matching=PathMatchingConfig(enabled=False)),
-        "sharp + path matching": MethodConfig(pf_preset="sharp"),
-        "adaptive": MethodConfig(pf_preset="adaptive", path_matching=PathMatchingConfig(enabled=False)),
-        "sharp + ZNCC": MethodConfig(
-            pf_preset="sharp", ncc=NccConfig(zero_mean=True), path_matching=PathMatchingConfig(enabled=False)
-        ),
+        "paper": paper.model_copy(update={"path_matching": off}),
+        "paper + path matching": paper,
+        "sharp (eq. 3 NCC)": MethodConfig(pf_preset="sharp", ncc=eq3, path_matching=off),
+        "adaptive (eq. 3 NCC)": MethodConfig(pf_preset="adaptive", ncc=eq3, path_matching=off),
+        "tuned (sharp + ZNCC)": tuned.model_copy(update={"path_matching": off}),
+        "tuned + path matching": tuned,
     }
     keys = (
         "ate_m",

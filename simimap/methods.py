@@ -61,16 +61,22 @@ class MapPrior:
 class NccConfig(Config):
     method: Literal["fast", "reference"] = "fast"
     yaw_bin_deg: float = Field(0.2, gt=0.0, le=5.0)  # fast NCC's yaw discretization
-    zero_mean: bool = False  # ZNCC instead of eq. 3 (an option, not the paper)
+    # ZNCC (per-channel means over observed pixels removed) instead of eq. 3: not the paper's; measured better
+    zero_mean: bool = True
     min_observed_fraction: float = Field(0.02, ge=0.0, le=1.0)  # skip the image update below this coverage
 
 
 class MethodConfig(Config):
-    """Configuration of the matching-based methods (shared by SimiMapPose and ColorMapPose)."""
+    """Configuration of the matching-based methods (shared by SimiMapPose and ColorMapPose).
+
+    The defaults are the measured-best "tuned" settings (sharpened likelihood, systematic resampling,
+    zero-mean NCC); `METHOD_PRESETS["paper"]` is the paper exactly (eq. 3 NCC, w * NCC weights, multinomial
+    resampling).
+    """
 
     seed: int = Field(0, ge=0)  # the particle filter's Generator
     # a named ParticleFilterConfig (particle_filter.PF_CONFIGS)
-    pf_preset: Literal["paper", "sharp", "adaptive"] = "paper"
+    pf_preset: Literal["paper", "sharp", "adaptive"] = "sharp"
     pf: ParticleFilterConfig | None = None  # explicit filter parameters (overrides pf_preset)
     ncc: NccConfig = NccConfig()
     path_matching: PathMatchingConfig = PathMatchingConfig()
@@ -87,6 +93,12 @@ class MethodConfig(Config):
 
     def particle_filter(self) -> ParticleFilterConfig:
         return self.pf if self.pf is not None else PF_CONFIGS[self.pf_preset]
+
+
+METHOD_PRESETS: dict[str, MethodConfig] = {
+    "paper": MethodConfig(pf_preset="paper", ncc=NccConfig(zero_mean=False)),
+    "tuned": MethodConfig(pf_preset="sharp", ncc=NccConfig(zero_mean=True)),
+}
 
 
 class LocalizationMethod(Protocol):

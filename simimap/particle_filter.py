@@ -145,12 +145,13 @@ def likelihood(ncc: np.ndarray, cfg: ParticleFilterConfig) -> np.ndarray:
 def update(weights: np.ndarray, ncc: np.ndarray, cfg: ParticleFilterConfig) -> tuple[np.ndarray, bool]:
     """Weight update (eq. 5) w_t = w_{t-1} * L(NCC), normalized. Returns (weights (N,), informative).
 
-    If every product is zero (no particle's patch correlates with the BEV, e.g. an empty BEV) the previous
-    weights are kept and `informative` is False.
+    If no particle's patch correlates positively with the BEV (every NCC <= 0, e.g. an empty BEV or a blank
+    map) or every product is zero, the previous weights are kept and `informative` is False.
     """
-    w = np.asarray(weights, dtype=np.float64) * likelihood(ncc, cfg)
+    r = np.asarray(ncc, dtype=np.float64)
+    w = np.asarray(weights, dtype=np.float64) * likelihood(r, cfg)
     total = w.sum()
-    if not np.isfinite(total) or total <= 0.0:
+    if not np.isfinite(total) or total <= 0.0 or not np.any(r > 0.0):
         return np.asarray(weights, dtype=np.float64).copy(), False
     return w / total, True
 

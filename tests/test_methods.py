@@ -11,6 +11,7 @@ from synthetic_maps import bev_from_map, rgb_map, trail_network
 
 from simimap.geo import GeoRaster
 from simimap.methods import (
+    METHOD_PRESETS,
     METHODS,
     ColorMapPose,
     MapPrior,
@@ -20,6 +21,7 @@ from simimap.methods import (
     make_method,
 )
 from simimap.metrics import localization_metrics
+from simimap.particle_filter import PF_CONFIGS
 from simimap.path_matching import PathMatchingConfig
 from simimap.types import (
     BevImage,
@@ -139,13 +141,19 @@ def test_step_at_reset_time_does_not_apply_the_increment(drive):
     assert m.step(f, o, b).pose == start
 
 
-@pytest.mark.parametrize("preset", ["paper", "sharp"])
+def test_paper_preset_is_the_paper():
+    paper = METHOD_PRESETS["paper"]
+    assert paper.pf_preset == "paper" and paper.particle_filter() == PF_CONFIGS["paper"]
+    assert paper.ncc.zero_mean is False and paper.ncc.method == "fast"
+
+
+@pytest.mark.parametrize("preset", ["paper", "tuned"])
 def test_simimappose_beats_odometry_without_truth(drive, preset):
     prior, start, seq = drive
     off = Pose2(start.x_m + 3.0, start.y_m - 2.0, start.yaw_rad + np.deg2rad(0.7))
     _, m_odo = _run(OdometryOnly(prior), off, seq)
     sim = ColourSimilarity()
-    method = SimiMapPose(prior, MethodConfig(pf_preset=preset, seed=1), bev_similarity=sim)
+    method = SimiMapPose(prior, METHOD_PRESETS[preset].model_copy(update={"seed": 1}), bev_similarity=sim)
     out, m = _run(method, off, seq)
     assert sim.calls == len(seq)
     assert all(e.health in (Health.OK, Health.DEGRADED) for e in out)
