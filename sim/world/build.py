@@ -66,8 +66,10 @@ class SceneConfig(Config):
 
     tile_size_m: float = 20.0  # side of one render tile
     tile_vertex_m: float = 1.0  # mesh vertex spacing of the near render tiles (render cost ~ vertices drawn)
-    tile_far_vertex_m: float = 2.0  # vertex spacing of the far level of detail (a multiple of tile_vertex_m)
-    lod_distance_m: float = 30.0  # tiles whose centre is farther from the camera use the far level of detail
+    # far level of detail: beyond ~20 m a ground pixel spans metres along the view, and 4 m vertices cut the
+    # render cost by ~10 % (six cameras); skirts hide the T-junction cracks between the levels
+    tile_far_vertex_m: float = 4.0
+    lod_distance_m: float = 20.0  # tiles whose centre is farther from the camera use the far level of detail
     texture_m_per_px: float = 0.2  # ground texture resolution of the tiles
     corridor_m: float = 95.0  # tiles and objects are built within this distance of the route
     render_radius_m: float = 80.0  # tiles and objects farther from a camera are not drawn
@@ -453,8 +455,8 @@ def build_scene(
     cam_cfg = sensors.camera
     vis.global_.offwidth = max(640, cam_cfg.width_px)
     vis.global_.offheight = max(480, cam_cfg.height_px)
-    vis.quality.numslices = 16  # ellipsoids/cylinders: fewer vertices per object (render cost ~ vertices)
-    vis.quality.numstacks = 8
+    vis.quality.numslices = 12  # ellipsoids/cylinders: fewer vertices per object (render cost ~ vertices)
+    vis.quality.numstacks = 6
     vis.quality.numquads = 1
     sky_top, sky_horizon = (
         ([0.01, 0.01, 0.02], [0.02, 0.02, 0.03]) if night else ([0.35, 0.55, 0.85], [0.78, 0.84, 0.9])
