@@ -23,7 +23,7 @@ import numpy as np
 from pydantic import Field
 
 from simimap.config import Config
-from simimap.geo import GeoRaster
+from simimap.geo import GeoRaster, gnss_pose_map
 from simimap.matching import NccMatcher, ncc_dense
 from simimap.particle_filter import (
     PF_CONFIGS,
@@ -212,11 +212,9 @@ class _MatchingMethod:
             raise RuntimeError(f"{type(self).__name__}.step before reset(init_pose_map, t_s)")
         t0 = time.perf_counter()
         if self._first and self.cfg.init_from_gnss and frame.gnss is not None:
-            xy = self.prior.satellite.geo.lonlat_to_map(np.array([[frame.gnss.lon_deg, frame.gnss.lat_deg]]))[
-                0
-            ]
-            self.pf.reset(Pose2(float(xy[0]), float(xy[1]), float(frame.gnss.yaw_enu_rad)))
-            log.info("%s: initialized from GNSS at (%.1f, %.1f)", self.name, xy[0], xy[1])
+            start = gnss_pose_map(frame.gnss, self.prior.satellite.geo)
+            self.pf.reset(start)
+            log.info("%s: initialized from GNSS at (%.1f, %.1f)", self.name, start.x_m, start.y_m)
         self._first = False
         if odom.t_s > self._t_s:
             self.pf.predict(odom.delta)  # eq. 4
