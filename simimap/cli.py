@@ -317,6 +317,7 @@ def cmd_train_similarity(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="simimap", description=__doc__.splitlines()[0])
     p.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    p.add_argument("--threads", type=int, help="threads per library (torch, numba, BLAS); default 1")
     sub = p.add_subparsers(dest="command", required=True)
 
     def scene_args(sp: argparse.ArgumentParser) -> None:
@@ -370,9 +371,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _set_threads(n: int | None) -> None:
+    """Threads for torch/OpenMP, numba and BLAS, set before those libraries load. Default 1: the stages run one
+    after another, and on a shared 2-core machine extra threads mostly spin (torch at 250x250 px: 47 ms on one
+    thread, 590 ms on two while another process was busy). kiss-icp follows OdometryConfig.max_num_threads."""
+    for var in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        if n is not None:
+            os.environ[var] = str(n)
+        else:
+            os.environ.setdefault(var, "1")
+
+
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")  # before any `import mujoco` (headless rendering)
     args = build_parser().parse_args(argv)
+    _set_threads(args.threads)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
     )

@@ -112,3 +112,18 @@ def test_replay_without_the_simulator_importable():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_packaged_sweep_suites_validate():
+    from simimap.cli import load_suite
+
+    for path in sorted((ROOT / "benchmarks" / "suites").glob("*.toml")):
+        suite = load_suite(path)
+        assert suite.runs and len({r.label for r in suite.runs}) == len(suite.runs), path
+
+
+def test_bad_sweep_suite_is_a_one_line_error(tmp_path):
+    bad = tmp_path / "suite.toml"
+    bad.write_text('name = "x"\n[[runs]]\nlabel = "a"\nmethd = "all"\n')
+    msg = _one_line_error(simimap("sweep", str(bad), "--out", str(tmp_path / "o")))
+    assert "suite.toml" in msg and "methd" in msg
