@@ -47,6 +47,8 @@ class SimulationConfig(Config):
     stuck_after_s: float = 12.0  # commanded to move but slower than stuck_speed for this long -> stuck
     stuck_speed_m_s: float = 0.3
     rollover_tilt_deg: float = 55.0  # base z axis this far from vertical -> rolled over
+    # render the cameras in a worker process, overlapping the LiDAR and physics (2 cores: ~1.5x faster)
+    render_process: bool = False
 
 
 class SimulationError(RuntimeError):
@@ -79,7 +81,8 @@ class Simulation:
             world = generate_world(scenario)
         self.world = world
         scene_cfg = scene_cfg or SceneConfig()
-        if not scenario.sensors.cameras_enabled:
+        render_scene_cfg = scene_cfg
+        if not scenario.sensors.cameras_enabled or self.cfg.render_process:
             # nothing will be drawn: skip the render tiles and their ground textures (most of the build time)
             scene_cfg = scene_cfg.model_copy(update={"render_terrain": False})
         self.scene: Scene = build_scene(world, scenario.drive.season, scenario.drive.time_of_day, scene_cfg)
@@ -100,9 +103,15 @@ class Simulation:
         self.gnss = GnssModel(s.gnss, s.gnss_outages, world.geo)
         self.cameras = None
         if s.cameras_enabled:
-            from sim.sensors.camera import CameraRig
+            from sim.sensors.camera import CameraProcess, CameraRig
 
-            self.cameras = CameraRig(self.scene, s.camera)
+            if self.cfg.render_process:
+                self.cameras = CameraProcess(
+                    world, scenario.drive.season, scenario.drive.time_of_day, render_scene_cfg, s.camera
+                )
+            else:
+                self.cameras = CameraRig(self.scene, s.camera)
+        self._cam_pending_t = 0.0
         m = self.model
         self._base = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, C.BASE_BODY)
         self._lidar_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, C.LIDAR_SITE)
@@ -164,6 +173,8 @@ class Simulation:
         self._rng_lidar = np.random.default_rng(lidar_ss)
         self._rng_gnss = np.random.default_rng(gnss_ss)
         self.imu = ImuModel(self.scenario.sensors.imu, np.random.default_rng(imu_ss))
+        if self.cameras is not None and self.cfg.render_process:
+            self.cameras.collect(0.0)  # drop images still being rendered
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         route = self.world.route_xy_map_m
@@ -248,7 +259,12 @@ class Simulation:
                 self._v_imu_prev = v_map
                 self._imu_next += 1
             if self.cameras is not None and self._cam_next * cam_period <= t + eps and t > t_start + eps:
-                images.extend(self.cameras.render(d, self._cam_next * cam_period))
+                if self.cfg.render_process:  # the worker renders while the LiDAR is cast below
+                    images.extend(self.cameras.collect(self._cam_pending_t))
+                    self.cameras.submit(d)
+                    self._cam_pending_t = self._cam_next * cam_period
+                else:
+                    images.extend(self.cameras.render(d, self._cam_next * cam_period))
                 self._cam_next += 1
             if self._gnss_next * gnss_period <= t + eps and t > t_start + eps:
                 gnss = self.gnss.measure(self._gnss_next * gnss_period, self._T_map_base(), self._rng_gnss)
@@ -264,6 +280,8 @@ class Simulation:
         self.scene.recenter_terrain(d, d.qpos[0:2])
         self._check_warnings()
         scan = self._lidar_scan(times, pos, rot, t_start, t_end)
+        if self.cameras is not None and self.cfg.render_process:
+            images.extend(self.cameras.collect(self._cam_pending_t))
         imu = (
             self.imu.measure(np.array(imu_t), np.array(imu_R), np.array(imu_w), np.array(imu_a))
             if imu_t

@@ -143,3 +143,23 @@ def test_imu_integrates_to_the_true_motion(world):
     dv_true = frames[-1].truth.v_map_m_s - frames[0].truth.v_map_m_s
     dv_imu = np.sum(a_map, axis=0) * dt
     np.testing.assert_allclose(dv_imu, dv_true, atol=0.15)
+
+
+def test_render_process_gives_the_same_images(world):
+    """Cameras rendered in a worker process (overlapping the LiDAR) give exactly the in-process images."""
+    from sim.simulation import SimulationConfig
+
+    sc = _scenario(cameras=True)
+    small = SceneConfig(corridor_m=50.0, render_radius_m=40.0)
+    frames = {}
+    for rp in (False, True):
+        sim = Simulation(sc, world=world, seed=3, scene_cfg=small, cfg=SimulationConfig(render_process=rp))
+        try:
+            frames[rp] = [sim.step_frame() for _ in range(3)]
+        finally:
+            sim.cameras.close()
+    for a, b in zip(frames[False], frames[True], strict=True):
+        assert [im.camera for im in a.images] == [im.camera for im in b.images]
+        for x, y in zip(a.images, b.images, strict=True):
+            assert x.t_s == y.t_s
+            np.testing.assert_array_equal(x.pixels, y.pixels)

@@ -224,3 +224,124 @@ class _GlView:
         self.gl.make_current()
         self.con.free()
         self.gl.free()
+
+
+# ---- rendering in a worker process ---------------------------------------------------------------------
+def _render_worker(conn, world, season, time_of_day, scene_cfg, cam_cfg, shm_name: str) -> None:
+    """Worker process: builds the render scene, then renders each requested state into shared memory."""
+    import os
+    from multiprocessing import shared_memory
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from sim.world.build import build_scene
+
+    scene = build_scene(world, season, time_of_day, scene_cfg)
+    rig = CameraRig(scene, cam_cfg)
+    shm = shared_memory.SharedMemory(name=shm_name)
+    n, h, w = len(rig.models), cam_cfg.height_px, cam_cfg.width_px
+    out = np.ndarray((n, h, w, 3), np.uint8, buffer=shm.buf)
+    rd = mujoco.MjData(scene.model)
+    conn.send(("ready", None))
+    try:
+        while True:
+            msg, payload = conn.recv()
+            if msg == "close":
+                break
+            qpos, mocap_pos, mocap_quat = payload
+            rd.qpos[:] = qpos
+            rd.mocap_pos[:] = mocap_pos
+            rd.mocap_quat[:] = mocap_quat
+            mujoco.mj_kinematics(scene.model, rd)
+            mujoco.mj_camlight(scene.model, rd)
+            for i, cm in enumerate(rig.models):
+                out[i] = rig.render_one(rd, cm.name, synced=True)
+            conn.send(("done", None))
+    finally:
+        del out
+        rig.close()
+        shm.close()
+        conn.close()
+
+
+class CameraProcess:
+    """The camera rig rendered in a separate (spawned) process, so that rendering overlaps the LiDAR ray
+    casting and the physics of the main process (on a 2-core machine one process cannot use both: MuJoCo's
+    render calls hold the GIL). Same images as CameraRig (the worker builds the same render scene).
+
+    `submit(data)` starts rendering the state in `data` (non-blocking); `collect(t_s)` waits for it and
+    returns the images. `render(data, t_s)` does both.
+    """
+
+    def __init__(self, world, season, time_of_day, scene_cfg, cfg: CameraConfig) -> None:
+        import dataclasses
+        import multiprocessing as mp
+        from multiprocessing import shared_memory
+
+        from simimap.geo import GeoFrame
+
+        self.cfg = cfg
+        self.models = camera_models(cfg)
+        n = len(self.models)
+        self._shm = shared_memory.SharedMemory(create=True, size=n * cfg.height_px * cfg.width_px * 3)
+        self._images = np.ndarray((n, cfg.height_px, cfg.width_px, 3), np.uint8, buffer=self._shm.buf)
+        # a fresh GeoFrame: its cached pyproj transformers are not sent to the worker
+        g = world.geo
+        world = dataclasses.replace(world, geo=GeoFrame(g.epsg, g.origin_easting_m, g.origin_northing_m))
+        ctx = mp.get_context("spawn")  # EGL contexts do not survive fork (DESIGN.md)
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(
+            target=_render_worker,
+            daemon=True,
+            args=(child, world, season, time_of_day, scene_cfg, cfg, self._shm.name),
+        )
+        self._proc.start()
+        child.close()
+        msg, _ = self._conn.recv()
+        if msg != "ready":
+            raise RuntimeError(f"the camera worker failed to start: {msg}")
+        self._pending = False
+
+    def submit(self, data: mujoco.MjData) -> None:
+        if self._pending:
+            raise RuntimeError("collect() the previous images before submitting another state")
+        self._conn.send(("render", (data.qpos.copy(), data.mocap_pos.copy(), data.mocap_quat.copy())))
+        self._pending = True
+
+    def collect(self, t_s: float) -> tuple[CameraImage, ...]:
+        if not self._pending:
+            return ()
+        msg, _ = self._conn.recv()
+        self._pending = False
+        if msg != "done":
+            raise RuntimeError(f"the camera worker failed: {msg}")
+        return tuple(
+            CameraImage(t_s=float(t_s), camera=cm.name, pixels=self._images[i].copy())
+            for i, cm in enumerate(self.models)
+        )
+
+    def render(self, data: mujoco.MjData, t_s: float) -> tuple[CameraImage, ...]:
+        self.submit(data)
+        return self.collect(t_s)
+
+    def close(self) -> None:
+        if self._proc is None:
+            return
+        try:
+            if self._pending:
+                self._conn.recv()
+            self._conn.send(("close", None))
+            self._proc.join(timeout=10)
+        except (OSError, EOFError):
+            pass
+        if self._proc.is_alive():
+            self._proc.terminate()
+        self._proc = None
+        del self._images
+        self._shm.close()
+        self._shm.unlink()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 (interpreter shutdown)
+            pass
