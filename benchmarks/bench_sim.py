@@ -106,6 +106,25 @@ def bench_scene(scene_name: str, frames: int) -> list[tuple[str, str]]:
     )
     rows.append(("real-time factor (sim s / wall s)  [target >= 1.0]", f"{sim.t_s / wall:.2f}"))
     sim.cameras.close()
+    # the same with the cameras rendered in a worker process, alongside the LiDAR and physics
+    from sim.simulation import SimulationConfig
+
+    sim = Simulation(sc, world=world, seed=0, cfg=SimulationConfig(render_process=True))
+    for _ in range(3):
+        sim.step_frame()
+    t, t_sim0 = time.perf_counter(), sim.t_s
+    for _ in range(frames):
+        if sim.done:
+            break
+        sim.step_frame()
+    wall = time.perf_counter() - t
+    rows.append(
+        (
+            "  with render_process=True: ms per frame / real-time factor",
+            f"{wall / frames * 1e3:.0f} / {(sim.t_s - t_sim0) / wall:.2f}",
+        )
+    )
+    sim.cameras.close()
     return rows
 
 
