@@ -59,6 +59,9 @@ class OdometryConfig(Config):
     max_range_m: float | None = Field(None, gt=1.0)  # None: the LiDAR's max range
     min_range_m: float | None = Field(None, ge=0.0)  # None: the LiDAR's min range (at least 2 m: own vehicle)
     max_points_per_voxel: int = Field(20, ge=1, le=200)
+    # kiss-icp's adaptive correspondence threshold starts here until the vehicle has moved (kiss: 2 m); the
+    # IMU prediction is good to centimetres, so the LIO can start tighter ("kiss" mode keeps kiss-icp's 2 m)
+    initial_threshold_m: float = Field(2.0, gt=0.0)
     max_iterations: int = Field(500, ge=1)  # ICP iterations (kiss-icp's default 500; it stops on convergence)
     source_voxel_factor: float = Field(1.5, ge=0.5, le=5.0)  # registration points: voxel x this (kiss: 1.5)
     max_num_threads: int = Field(0, ge=0)  # kiss-icp's threads; 0: all cores
@@ -80,6 +83,12 @@ class OdometryConfig(Config):
     sigma_yaw_rad: float = Field(5e-4, ge=0.0)
     sigma_yaw_per_m: float = Field(2e-4, ge=0.0)
     degraded_sigma_factor: float = Field(5.0, ge=1.0)  # std inflation on a DEGRADED frame
+    # Translation filter (alpha-beta, the steady-state Kalman filter of a constant-acceleration model): the IMU
+    # accelerometer (gravity removed) predicts position and velocity, the ICP position corrects them with these
+    # gains. 1.0 / (1.0 / dt): ICP alone. Smaller alpha smooths the ICP's frame-to-frame jitter on weak geometry.
+    accel_prediction: bool = False  # experimental: not yet better on the benchmark (see the report)
+    icp_position_gain: float = Field(0.5, gt=0.0, le=1.0)
+    icp_velocity_gain: float = Field(0.15, gt=0.0, le=1.0)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -294,6 +303,8 @@ class LidarInertialOdometry:
         kcfg.mapping.max_points_per_voxel = self.cfg.max_points_per_voxel
         kcfg.registration.max_num_threads = self.cfg.max_num_threads
         kcfg.registration.max_num_iterations = self.cfg.max_iterations
+        if self.cfg.mode == "lio":
+            kcfg.adaptive_threshold.initial_threshold = self.cfg.initial_threshold_m
         self._kcfg = kcfg
         self._min_range, self._max_range = float(min_range), float(max_range)
         self._T_base_lidar = np.asarray(lidar.T_base_lidar, dtype=np.float64)
@@ -315,12 +326,12 @@ class LidarInertialOdometry:
         # the output is A @ T with A = T_odom_reg, the roll/pitch rotation that makes z up (gravity filter).
         self._T = np.eye(4)  # T_reg_base at the last frame
         self._A = np.eye(4)  # T_odom_reg (rotation only)
-        self._g_reg = np.zeros(
-            3
-        )  # filtered gravity direction (specific force at rest) in the registration frame
         self._g_count = 0
         self._t_last: float | None = None
         self._v_base = np.zeros(3)  # body-frame velocity, m/s
+        self._v_reg = np.zeros(3)  # velocity in the registration frame, m/s
+        self._v_valid = False  # _v_reg measured (not the initial zero)
+        self._f_reg = np.zeros(3)  # filtered gravity reaction (specific force at rest) in the registration frame
         self._omega_base = np.zeros(3)
         self._gyro_bias = np.zeros(3)
         self._frames = 0
@@ -462,6 +473,12 @@ class LidarInertialOdometry:
         # prediction of the base at t in the previous base frame (the propagation starts at t_start <= t_last)
         T_pred_delta = _inv(prop.transform_at(self._t_last)) @ prop.end_transform()
         T_pred = T_prev @ T_pred_delta
+        # translation: alpha-beta filter predicted with the accelerometer (or constant velocity)
+        use_filter = c.accel_prediction
+        if use_filter:
+            T_pred[:3, 3], v_pred = self._predict_translation(prop, frame.imu, T_prev, t)
+        else:
+            v_pred = T_prev[:3, :3] @ self._v_base
         if len(frame.imu):
             g = np.asarray(frame.imu.gyro_rad_s, dtype=np.float64)
             g = g[np.all(np.isfinite(g), axis=1)]
@@ -507,13 +524,22 @@ class LidarInertialOdometry:
             else:
                 self._threshold.update_model_deviation(dev)
                 T_new = self._fuse(T_pred, T_icp, dt, source, down)
+                v_old = self._v_reg.copy()
+                e = T_new[:3, 3] - T_pred[:3, 3]  # innovation (after the geometry check)
+                if use_filter:
+                    T_new[:3, 3] = T_pred[:3, 3] + c.icp_position_gain * e
+                    self._v_reg = v_pred + c.icp_velocity_gain * e / dt
+                else:
+                    self._v_reg = (T_new[:3, 3] - T_prev[:3, 3]) / dt
                 info_xy = self._last_info_xy
-                self._update_gravity(T_new[:3, :3], _inv(T_prev) @ T_new, dt, f_mean)
+                if self._v_valid:  # the acceleration needs two velocities from the LiDAR
+                    self._update_gravity(T_new[:3, :3], (self._v_reg - v_old) / dt, f_mean)
+                self._v_valid = True
                 icp_ok = True
                 if c.deskew:
                     # re-deskew with the velocity ICP just measured before the scan enters the map (one
                     # iteration of the deskew/register loop); this matters most when the motion changed
-                    v_new = (_inv(T_prev) @ T_new)[:3, 3] / dt
+                    v_new = T_new[:3, :3].T @ self._v_reg
                     prop = ImuPropagation.integrate(
                         t_start, t, frame.imu, self._R_base_imu, self._gyro_bias, self._omega_base, v_new
                     )
@@ -529,8 +555,11 @@ class LidarInertialOdometry:
 
         T_new[:3, :3] = _orthonormalize(T_new[:3, :3])
         self._T = T_new
-        d = _inv(T_prev) @ T_new
-        self._v_base = d[:3, 3] / dt if icp_ok else self._v_base
+        if icp_ok:
+            self._v_base = T_new[:3, :3].T @ self._v_reg
+        elif use_filter:
+            self._v_reg = v_pred
+            self._v_base = T_new[:3, :3].T @ v_pred
         self._t_last = t
         self._frames += 1
         return self._output(t, T_prev, health, info_xy)
@@ -571,34 +600,61 @@ class LidarInertialOdometry:
                     t_new -= (1.0 - trust) * (corr @ v) * v
         return _se3(R_new, t_new)
 
-    def _update_gravity(
-        self, R_reg_base: np.ndarray, d: np.ndarray, dt: float, f_mean: np.ndarray | None
-    ) -> None:
-        """Roll/pitch from gravity: filter the accelerometer's "up" in the registration frame and rotate the
-        output so that it is +z (the odometry frame's z is up).
+    def _update_gravity(self, R_reg_base: np.ndarray, a_reg: np.ndarray, f_mean: np.ndarray | None) -> None:
+        """Roll/pitch from gravity: filter the accelerometer's gravity reaction in the registration frame and
+        rotate the output so that it is +z (the odometry frame's z is up).
 
-        `d` (4,4) is this frame's increment (previous base -> base). The measured specific force minus the
-        centripetal term omega x v (which would tilt the estimate on every curve) points up on average;
-        longitudinal accelerations and vibration average out over the filter's time constant. The map is never
-        rotated (ICP keeps registering in its own frame): only the output is.
+        `R_reg_base` (3,3) the current attitude, `a_reg` (3,) the vehicle's acceleration in the registration
+        frame over the frame (from the filtered velocity: it holds the centripetal and longitudinal terms that
+        would otherwise tilt the estimate on every curve and start), `f_mean` (3,) the mean specific force of
+        the frame (base axes). The map is never rotated (ICP keeps registering in its own frame): only the
+        output is. The filtered reaction f_rest (gravity + the slow part of the accelerometer bias) is also
+        what the translation prediction removes.
         """
         if f_mean is None:
             return
-        omega = so3_log(d[:3, :3]) / dt
-        v = d[:3, 3] / dt
-        up_base = f_mean - np.cross(omega, v)
-        n = np.linalg.norm(up_base)
-        if not np.isfinite(n) or n < 0.7 * GRAVITY_M_S2 or n > 1.3 * GRAVITY_M_S2:
+        if not np.all(np.isfinite(a_reg)) or np.linalg.norm(a_reg) > 4.0:
+            return  # an implausible acceleration (a bad velocity estimate): skip rather than tilt the output
+        g = R_reg_base @ f_mean - a_reg
+        n = np.linalg.norm(g)
+        if not np.isfinite(n) or n < 0.85 * GRAVITY_M_S2 or n > 1.15 * GRAVITY_M_S2:
             return
-        g = R_reg_base @ (up_base / n)
         self._g_count += 1
-        k = max(min(1.0, dt / self.cfg.tilt_time_constant_s), 1.0 / self._g_count)
-        self._g_reg = (1.0 - k) * self._g_reg + k * g
-        u = self._g_reg / np.linalg.norm(self._g_reg)
+        k = max(min(1.0, self._period_s / self.cfg.tilt_time_constant_s), 1.0 / self._g_count)
+        self._f_reg = (1.0 - k) * self._f_reg + k * g
+        u = self._f_reg / np.linalg.norm(self._f_reg)
         axis = np.cross(u, np.array([0.0, 0.0, 1.0]))  # rotates u onto +z
         s_ang = np.linalg.norm(axis)
         ang = np.arctan2(s_ang, u[2])
         self._A[:3, :3] = so3_exp(axis / s_ang * ang) if s_ang > 1e-12 else np.eye(3)
+
+    def _predict_translation(
+        self, prop: ImuPropagation, imu: ImuSamples, T_prev: np.ndarray, t_end: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Translation prediction over the frame: position (3,) and velocity (3,) of the base at `t_end` in the
+        registration frame, from the filtered previous position/velocity and the accelerometer with the
+        filtered gravity reaction removed (a = R f - f_rest; f_rest also absorbs the slow part of the
+        accelerometer bias). Before gravity is known, or without samples: constant velocity."""
+        p = T_prev[:3, 3].copy()
+        v = self._v_reg.copy()
+        t_prev = self._t_last
+        if self._g_count >= 3 and len(imu):
+            t = np.asarray(imu.t_s, dtype=np.float64)
+            f = np.asarray(imu.accel_m_s2, dtype=np.float64)
+            ok = np.isfinite(t) & np.all(np.isfinite(f), axis=1) & (t > self._t_last) & (t <= t_end + 1e-9)
+            t, f = t[ok], f[ok]
+            if len(t):
+                R_reg_start = T_prev[:3, :3] @ prop.transform_at(self._t_last)[:3, :3].T
+                phi = np.stack([np.interp(t, prop.t_knots_s, prop.phi_knots[:, i]) for i in range(3)], axis=1)
+                f_base = f @ self._R_base_imu.T
+                a_reg = (so3_rotate(phi, f_base) @ R_reg_start.T) - self._f_reg  # (M,3), held per sample
+                for k in range(len(t)):
+                    h = t[k] - t_prev
+                    p += v * h + 0.5 * a_reg[k] * h * h
+                    v += a_reg[k] * h
+                    t_prev = t[k]
+        p += v * (t_end - t_prev)
+        return p, v
 
     def _update_kiss(self, frame: Frame) -> OdometryOutput:
         """kiss-icp alone: its own constant-velocity deskew, no IMU (the benchmark's baseline)."""

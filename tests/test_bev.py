@@ -7,8 +7,11 @@ exact ground/wall hits, so colours must come back where they came from.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from simimap.bev import BevBuilder, BevConfig, colorize_points, save_bev_png
 from simimap.types import (
@@ -354,3 +357,98 @@ def test_save_png(rig: SensorRig, tmp_path) -> None:
     assert np.array_equal(back, bev.pixels)
     p2 = save_bev_png(bev, tmp_path / "bev_a.png", mask_alpha=True)
     assert np.array_equal(cv2.imread(str(p2), cv2.IMREAD_UNCHANGED)[..., 3] > 0, bev.observed)
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Oracle against the simulator (slow: builds the smoke scene and renders its cameras)
+
+
+def _ground_agreement(bev, world, season, time_of_day, modality, shift_m=(0.0, 0.0)):
+    """Pearson correlation of luminance between BEV pixels and the drive-time ground appearance
+    (sim.world.appearance.render_ground) at the same map points, over observed pixels away from objects
+    (the ground render has no canopy, bushes or rocks, the BEV shows their tops by design)."""
+    from sim.world.appearance import render_ground
+    from simimap.geo import MapCanvas
+
+    h, w = bev.observed.shape
+    rows, cols = np.nonzero(bev.observed)
+    xy = bev_px_to_odom(bev, np.stack([cols, rows], -1).astype(float)) + np.asarray(shift_m)
+    obj = world.objects
+    if len(obj):
+        d, k = cKDTree(obj.xy_map_m).query(xy)
+        keep = d > obj.crown_radius_m[k] + 0.6
+        xy, rows, cols = xy[keep], rows[keep], cols[keep]
+    canvas = MapCanvas.around(np.array([bev.center_odom.x_m, bev.center_odom.y_m]), 760, bev.m_per_px)
+    ground = render_ground(world, canvas, season, time_of_day, modality)
+    cr = np.round(canvas.map_to_px(xy)).astype(int)
+    g = ground[np.clip(cr[:, 1], 0, canvas.height_px - 1), np.clip(cr[:, 0], 0, canvas.width_px - 1)]
+    a = bev.pixels[rows, cols].astype(float).mean(axis=1)
+    return float(np.corrcoef(a, g.astype(float).mean(axis=1))[0, 1]), len(a)
+
+
+@pytest.fixture(scope="module")
+def smoke_drive():
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    sim_mod = pytest.importorskip("sim.simulation")
+    from sim.scenario import load_scenario
+
+    sim = sim_mod.Simulation(load_scenario("smoke"))
+    frames = [sim.step_frame() for _ in range(60)]
+    return sim, frames
+
+
+@pytest.mark.slow
+def test_oracle_true_poses_match_ground_appearance(smoke_drive) -> None:
+    """With the simulator's true poses, BEV colours correlate with the drive-time ground texture (luminance
+    Pearson r > 0.5 over observed ground pixels; the camera adds sun shading, so colours are not equal), and
+    the correlation peaks at the true alignment: shifting the comparison by 1 m lowers it."""
+    sim, frames = smoke_drive
+    b = BevBuilder(sim.rig, BevConfig())
+    for f in frames:
+        bev = b.update(f, odom_at(f.truth.T_map_base, f.t_s))
+    sc = sim.scenario
+    r0, n = _ground_agreement(bev, sim.world, sc.drive.season, sc.drive.time_of_day, Modality.RGB)
+    assert n > 5000
+    assert r0 > 0.5, r0
+    for shift in ((1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)):
+        r, _ = _ground_agreement(bev, sim.world, sc.drive.season, sc.drive.time_of_day, Modality.RGB, shift)
+        assert r < r0 - 0.05, (shift, r, r0)
+
+
+@pytest.mark.slow
+def test_odometry_poses_keep_the_image_consistent(smoke_drive) -> None:
+    """With the LIO's poses, the accumulated BEV agrees with the one built from true poses (the odometry
+    drifts little over the window) and with the ground appearance."""
+    from simimap.odometry import LidarInertialOdometry
+
+    sim, frames = smoke_drive
+    odo = LidarInertialOdometry(sim.rig)
+    b_odo, b_true = BevBuilder(sim.rig, BevConfig()), BevBuilder(sim.rig, BevConfig())
+    from simimap.types import pose2_from_matrix
+
+    T0 = frames[0].truth.T_map_base
+    # the odometry frame: origin and heading of the first base pose, z up; put it on the map for the comparison
+    T_map_odom = matrix_from_pose2(pose2_from_matrix(T0), z_m=float(T0[2, 3]))
+    for f in frames:
+        o = odo.update(f)
+        T_map = T_map_odom @ o.T_odom_base
+        bev_o = b_odo.update(f, odom_at(T_map, f.t_s))
+        bev_t = b_true.update(f, odom_at(f.truth.T_map_base, f.t_s))
+    both = bev_o.observed & bev_t.observed
+    # far-field points are sparse speckle: a centimetre pose difference moves some of them to the next pixel,
+    # so the masks overlap only mostly; where both are observed the colours agree
+    assert both.sum() > 0.6 * bev_t.observed.sum()
+    diff = np.abs(bev_o.pixels[both].astype(int) - bev_t.pixels[both].astype(int)).max(axis=1)
+    sc = sim.scenario
+    # the image is vehicle-relative: place it at the true current pose, so that only its inner consistency over
+    # the window counts (not the odometry's absolute drift since the start)
+    bev_o = dataclasses.replace(bev_o, center_odom=pose2_from_matrix(frames[-1].truth.T_map_base))
+    r, _ = _ground_agreement(bev_o, sim.world, sc.drive.season, sc.drive.time_of_day, Modality.RGB)
+    r_t, _ = _ground_agreement(bev_t, sim.world, sc.drive.season, sc.drive.time_of_day, Modality.RGB)
+    print(f"overlap {both.sum() / bev_t.observed.sum():.2f} median diff {np.median(diff)} r_odo {r:.3f} r_true {r_t:.3f}")
+    assert np.median(diff) < 10
+    # the image built on odometry poses matches the ground as well as the one on true poses (no smear)
+    assert r > r_t - 0.05, (r, r_t)
+
