@@ -2,7 +2,8 @@
 simulator's ground truth appearance.
 
 Simulates a scene with cameras (the default: 128x1024 LiDAR, 3 RGB + 3 IR cameras of 640x400), then feeds the
-frames to BevBuilder with the true poses. Reported: ms per frame (wall and process CPU, mean and p95, after the
+frames to BevBuilder with the true poses. Reported: ms per frame (wall and process CPU, mean and p95, after
+the
 first frame which loads numba's cache), observed fraction of the 500x500 image, and the oracle measure used in
 tests/test_bev.py (Pearson correlation of luminance between BEV pixels and sim.world.appearance.render_ground
 over observed pixels away from objects), at the true alignment and with a 1 m shift as a control.
@@ -96,7 +97,8 @@ def main() -> None:
     pts = np.mean([len(f.scan.points_lidar_m) for f in frames if f.scan is not None])
     print("scene | modality | frames | points/frame | window | wall_ms_mean | wall_ms_p95 | cpu_ms_mean | "
           "cpu_ms_p95 | observed | r_ground | r_ground_1m_shift | n_px")
-    print(f"{sc.name} | {modality.value} | {len(frames)} | {pts:.0f} | {args.window} | {np.mean(wall[1:]):.1f} | "
+    print(f"{sc.name} | {modality.value} | {len(frames)} | {pts:.0f} | {args.window} | "
+          f"{np.mean(wall[1:]):.1f} | "
           f"{np.percentile(wall[1:], 95):.1f} | {np.mean(cpu[1:]):.1f} | {np.percentile(cpu[1:], 95):.1f} | "
           f"{bev.observed.mean():.3f} | {r0:.3f} | {r1:.3f} | {n}")
     if args.save_dir:

@@ -2,7 +2,8 @@
 
 Both odometries consume the same simulated frames (cameras off), one simulation per scene. Reported per scene
 and mode: KITTI-style translational drift (% of distance, over all segments of 100, 200, ..., 800 m that fit,
-started every 10 frames) and rotational drift (deg/100 m), ATE (paper eq. 7: mean planar position error with the
+started every 10 frames) and rotational drift (deg/100 m), ATE (paper eq. 7: mean planar position error with
+the
 odometry anchored at the first true pose, no alignment), final position error, yaw drift (final and mean abs),
 and ms per frame (mean, p95) on this machine.
 
@@ -47,7 +48,8 @@ def anchored(T_odom: list[np.ndarray], T_truth0: np.ndarray) -> np.ndarray:
 
 
 def kitti_drift(est: np.ndarray, gt: np.ndarray, step: int = 10) -> tuple[float, float, int]:
-    """KITTI odometry metric on planar poses (N,3): mean translational error (%) and rotational error (deg/100 m)
+    """KITTI odometry metric on planar poses (N,3): mean translational error (%) and rotational error
+    (deg/100 m)
     of the relative motion over segments of SEGMENTS_M metres; also the number of segments used."""
     d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(gt[:, :2], axis=0), axis=1))])
     t_err, r_err = [], []
@@ -121,7 +123,8 @@ def main() -> None:
     rows = []
     for scene in args.scene or ["default"]:
         rows += run_scene(scene, args.modes.split(","), args.frames, args.seed)
-    keys = ["scene", "mode", "frames", "distance_m", "drift_pct", "rot_deg_per_100m", "ate_m", "final_error_m",
+    keys = ["scene", "mode", "frames", "distance_m", "drift_pct", "rot_deg_per_100m", "ate_m",
+            "final_error_m",
             "yaw_final_deg", "yaw_abs_mean_deg", "ms_mean", "ms_p95", "degraded_frames"]
     print(" | ".join(keys))
     for r in rows:

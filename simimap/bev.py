@@ -2,13 +2,18 @@
 
 Per frame (`BevBuilder.update(frame, odom)`):
 
-1. Deskew the scan (points are in the LiDAR frame at their own times) to the base frame at the scan stamp with a
-   constant-velocity model from the last two odometry poses (first order in the rotation: error < 1 cm at 50 m).
-2. Colourize (paper: "using the extrinsic calibration matrix between the LiDAR and the camera, we color the LiDAR
-   point cloud"): each point is moved to the base frame at the image's stamp, into the camera (T_base_cam, OpenCV
+1. Deskew the scan (points are in the LiDAR frame at their own times) to the base frame at the scan stamp
+with a
+   constant-velocity model from the last two odometry poses (first order in the rotation: error < 1 cm at 50
+   m).
+2. Colourize (paper: "using the extrinsic calibration matrix between the LiDAR and the camera, we color the
+LiDAR
+   point cloud"): each point is moved to the base frame at the image's stamp, into the camera (T_base_cam,
+   OpenCV
    axes) and through K. Occlusion: a per-camera z-buffer on blocks of `zbuffer_block_px` pixels (the LiDAR is
    sparser than the image, ~2 px between points, so a per-pixel buffer would let background points through the
-   gaps of the foreground); a point farther than the block's nearest point (plus a tolerance) is hidden and takes
+   gaps of the foreground); a point farther than the block's nearest point (plus a tolerance) is hidden and
+   takes
    no colour, so it cannot take the colour of what hides it. Points seen by several cameras take the colour
    of the camera that sees them closest to its optical axis (least distortion and vignetting).
 3. Accumulate in the odometry frame (paper: "accumulating multiple frames of LiDAR point cloud data with color
@@ -24,11 +29,14 @@ orthophoto: it sees canopy, bush tops and rock tops, never the ground under them
 the top surface too (lower points under a crown would paint the trail or grass the satellite cannot see).
 Among points within `height_tie_m` of the top (the ground itself, with range noise and roughness), the
 **nearest** observation (range from the LiDAR) wins: a camera pixel covers ground that grows with the range
-and, at grazing incidence, much faster (one 0.3 deg pixel spans ~1.5 m of ground at 30 m from a 1.7 m mount), so
-the nearest look is the sharpest and least smeared by the deskew and calibration errors. Cells not re-observed within the accumulation
+and, at grazing incidence, much faster (one 0.3 deg pixel spans ~1.5 m of ground at 30 m from a 1.7 m
+mount), so
+the nearest look is the sharpest and least smeared by the deskew and calibration errors. Cells not
+re-observed within the accumulation
 window (`window_frames` frames or `window_m` metres travelled) are forgotten and count as unobserved.
 
-The `observed` mask is False where no point landed within the window (the paper's black holes, ignored by NCC).
+The `observed` mask is False where no point landed within the window (the paper's black holes, ignored by
+NCC).
 """
 
 from __future__ import annotations
@@ -251,8 +259,10 @@ def colorize_points(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Colours of points from the frame's images, with occlusion handling (paper §III-B's colourization).
 
-    points_base_m: (N,3) points in the base frame at `frame.t_s`. cameras: the calibrations to use (those whose
-    image is missing from the frame, or has the wrong size, are skipped). motion_twist: (phi (3,) rad, t (3,) m,
+    points_base_m: (N,3) points in the base frame at `frame.t_s`. cameras: the calibrations to use (those
+    whose
+    image is missing from the frame, or has the wrong size, are skipped). motion_twist: (phi (3,) rad, t
+    (3,) m,
     dt s), the base's motion over the last frame (previous base -> base), to move points to an image's own
     stamp; None: static. Returns (rgb (N,3) uint8, coloured (N,) bool).
     """
@@ -272,7 +282,8 @@ def colorize_points(
         pi = _move_to_stamp(p, frame.t_s, im.t_s, motion_twist)
         _colorize_camera(np.ascontiguousarray(pi), np.asarray(cam.T_base_cam, np.float64),
                          np.asarray(cam.K, np.float64), np.ascontiguousarray(img[..., :3], dtype=np.uint8),
-                         cfg.zbuffer_block_px, cfg.occlusion_tol_rel, cfg.occlusion_tol_m, cfg.min_depth_m, best,
+                         cfg.zbuffer_block_px, cfg.occlusion_tol_rel, cfg.occlusion_tol_m, cfg.min_depth_m,
+                         best,
                          rgb)
     return rgb, np.isfinite(best)
 
@@ -367,7 +378,8 @@ class BevBuilder:
 
     def update(self, frame: Frame, odom: OdometryOutput) -> BevImage:
         """Add the frame's coloured points at the odometry pose `odom.T_odom_base` and return the current BEV
-        image. Never raises on bad sensor data: a missing scan or camera image only leaves pixels unobserved."""
+        image. Never raises on bad sensor data: a missing scan or camera image only leaves pixels
+        unobserved."""
         c = self.cfg
         T = np.ascontiguousarray(odom.T_odom_base, dtype=np.float64)
         twist = None
@@ -398,17 +410,20 @@ class BevBuilder:
         c = self.cfg
         w = c.size_px
         center = pose2_from_matrix(T_odom_base)
-        M = self._affine(center.x_m, center.y_m, np.cos(center.yaw_rad), np.sin(center.yaw_rad), (w - 1) / 2.0)
+        c_yaw, s_yaw = np.cos(center.yaw_rad), np.sin(center.yaw_rad)
+        M = self._affine(center.x_m, center.y_m, c_yaw, s_yaw, (w - 1) / 2.0)
         pixels = np.zeros((w, w, 3), dtype=np.uint8)
         observed = np.zeros((w, w), dtype=np.bool_)
         wf, wm = self._win
-        _render(M, self._rgb, self._frame_idx, self._dist, self._count, self._odometer_m, wf, wm, pixels, observed)
+        _render(M, self._rgb, self._frame_idx, self._dist, self._count, self._odometer_m, wf, wm, pixels,
+                observed)
         return BevImage(t_s=t_s, pixels=pixels, observed=observed, center_odom=center, m_per_px=c.m_per_px)
 
     def _affine(self, cx: float, cy: float, c: float, s: float, h: float) -> np.ndarray:
         """2x3 map from output pixel (co, ro) to raster pixel (col, row), pixel centres at integers.
 
-        Output (co, ro) -> vehicle fwd = (h - ro) res, left = (h - co) res -> odometry x = cx + c fwd - s left,
+        Output (co, ro) -> vehicle fwd = (h - ro) res, left = (h - co) res -> odometry x = cx + c fwd - s
+        left,
         y = cy + s fwd + c left -> raster col = (x - x0)/res - 0.5, row = (y0 - y)/res - 0.5.
         """
         res = self.cfg.m_per_px

@@ -1,24 +1,29 @@
 """LiDAR-inertial odometry (LIO): kiss-icp registration fused with the IMU (paper §III-A's motion model).
 
-The paper uses FAST-LIO; this module builds a loosely coupled LIO on kiss-icp's stages (voxel hash map, adaptive
+The paper uses FAST-LIO; this module builds a loosely coupled LIO on kiss-icp's stages (voxel hash map,
+adaptive
 threshold, robust point-to-point ICP) and the IMU:
 
 1. IMU propagation: the gyro (bias-corrected) is integrated over the scan period; translation follows a
    constant-velocity model in the body frame (velocity from the previous LIO increments).
 2. Deskew: every point is moved from the base frame *at its own timestamp* to the base frame at the scan's end
    stamp, with the IMU-integrated rotation and the constant-velocity translation (per-point interpolation).
-3. Registration: kiss-icp's ICP against its local map, initial guess = last pose ⊕ IMU prediction (the gyro's yaw
-   rate is the prior that keeps ICP out of wrong minima); a result that departs from the prediction more than a
+3. Registration: kiss-icp's ICP against its local map, initial guess = last pose ⊕ IMU prediction (the
+gyro's yaw
+   rate is the prior that keeps ICP out of wrong minima); a result that departs from the prediction more
+   than a
    frame's physics allows is rejected (degraded frame, the prediction is used).
 4. Geometry check: the point-to-plane information of the scan (normals from a range-image neighbourhood) tells
    which translation directions the scan constrains. Along weakly constrained directions (long straights in
    open terrain, where the ground gives no along-track information) the translation falls back towards the
    constant-velocity prediction, with a matching covariance.
 5. Fusion: the rotation is a complementary blend of the gyro prediction (high frequency) and ICP (low
-   frequency); the gyro bias is estimated from their disagreement; roll and pitch are pulled towards gravity from
+   frequency); the gyro bias is estimated from their disagreement; roll and pitch are pulled towards gravity
+   from
    the accelerometer (corrected with the LIO's own acceleration estimate): the odometry frame's z is up.
 
-Output per LiDAR frame (`OdometryOutput`): 3D pose `T_odom_base`, planar increment `delta` (in the previous base
+Output per LiDAR frame (`OdometryOutput`): 3D pose `T_odom_base`, planar increment `delta` (in the previous
+base
 frame) with covariance, and health. A bad frame (no scan, too few finite points, a gap in time, ICP rejected)
 never raises: it is DEGRADED and the pose is predicted with the IMU and the last velocity.
 
@@ -83,15 +88,18 @@ class OdometryConfig(Config):
     sigma_yaw_rad: float = Field(5e-4, ge=0.0)
     sigma_yaw_per_m: float = Field(2e-4, ge=0.0)
     degraded_sigma_factor: float = Field(5.0, ge=1.0)  # std inflation on a DEGRADED frame
-    # Translation filter (alpha-beta, the steady-state Kalman filter of a constant-acceleration model): the IMU
-    # accelerometer (gravity removed) predicts position and velocity, the ICP position corrects them with these
-    # gains. 1.0 / (1.0 / dt): ICP alone. Smaller alpha smooths the ICP's frame-to-frame jitter on weak geometry.
+    # Translation filter (alpha-beta, the steady-state Kalman filter of a constant-acceleration model): the
+    # IMU
+    # accelerometer (gravity removed) predicts position and velocity, the ICP position corrects them with
+    # these
+    # gains. 1.0 / (1.0 / dt): ICP alone. Smaller alpha smooths the ICP's frame-to-frame jitter on weak
+    # geometry.
     accel_prediction: bool = False  # experimental: not yet better on the benchmark (see the report)
     icp_position_gain: float = Field(0.5, gt=0.0, le=1.0)
     icp_velocity_gain: float = Field(0.15, gt=0.0, le=1.0)
 
 
-# ---------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # SO(3) helpers (vectorized Rodrigues)
 
 
@@ -174,7 +182,7 @@ def tilt_from_accel(f_base_m_s2: np.ndarray) -> np.ndarray:
     return Ry @ Rx
 
 
-# ---------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # IMU propagation and deskewing
 
 
@@ -202,8 +210,10 @@ class ImuPropagation:
         omega_fallback_base_rad_s: np.ndarray,
         v_base_m_s: np.ndarray,
     ) -> ImuPropagation:
-        """Integrate the gyro (zero-order hold: a sample's rate holds over the interval that ends at it) and the
-        body-frame velocity `v_base_m_s` (3,) from `t_start_s` to `t_end_s`. Without samples in the interval the
+        """Integrate the gyro (zero-order hold: a sample's rate holds over the interval that ends at it) and
+        the
+        body-frame velocity `v_base_m_s` (3,) from `t_start_s` to `t_end_s`. Without samples in the interval
+        the
         last known rate `omega_fallback_base_rad_s` (3,) is held."""
         t_imu = np.asarray(imu.t_s, dtype=np.float64)
         gyro = np.asarray(imu.gyro_rad_s, dtype=np.float64)
@@ -246,7 +256,8 @@ class ImuPropagation:
         return _se3(so3_exp(phi), pos)
 
     def deskew(self, points_base_m: np.ndarray, t_point_s: np.ndarray) -> np.ndarray:
-        """(N,3) points, each in the base frame at its own time (N,), -> (N,3) in the base frame at the end."""
+        """(N,3) points, each in the base frame at its own time (N,), -> (N,3) in the base frame at the
+        end."""
         tk = self.t_knots_s
         phi = np.stack([np.interp(t_point_s, tk, self.phi_knots[:, i]) for i in range(3)], axis=1)
         pos = np.stack([np.interp(t_point_s, tk, self.p_knots_m[:, i]) for i in range(3)], axis=1)
@@ -318,7 +329,7 @@ class LidarInertialOdometry:
             self._threshold = get_threshold_estimator(kcfg)
         self.reset()
 
-    # -- state --------------------------------------------------------------------------------------------------
+    # -- state -----------------------------------------------------------------------------------------------
 
     def reset(self) -> None:
         """Forget everything (a fresh odometry frame at the next update)."""
@@ -331,7 +342,8 @@ class LidarInertialOdometry:
         self._v_base = np.zeros(3)  # body-frame velocity, m/s
         self._v_reg = np.zeros(3)  # velocity in the registration frame, m/s
         self._v_valid = False  # _v_reg measured (not the initial zero)
-        self._f_reg = np.zeros(3)  # filtered gravity reaction (specific force at rest) in the registration frame
+        # filtered gravity reaction (specific force at rest) in the registration frame
+        self._f_reg = np.zeros(3)
         self._omega_base = np.zeros(3)
         self._gyro_bias = np.zeros(3)
         self._frames = 0
@@ -347,7 +359,7 @@ class LidarInertialOdometry:
         """(3,) current gyro bias estimate in the base frame."""
         return self._gyro_bias.copy()
 
-    # -- input checks -------------------------------------------------------------------------------------------
+    # -- input checks ----------------------------------------------------------------------------------------
 
     def _usable_points(self, frame: Frame) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """Finite, in-range scan points in the base frame (at their own times), their times and rings."""
@@ -376,7 +388,7 @@ class LidarInertialOdometry:
             t = np.full(len(t), float(frame.t_s))
         return p_base, t, ring
 
-    # -- main ---------------------------------------------------------------------------------------------------
+    # -- main ------------------------------------------------------------------------------------------------
 
     def update(self, frame: Frame) -> OdometryOutput:
         """Process one frame; never raises on bad sensor data (the output is DEGRADED instead)."""
@@ -569,7 +581,8 @@ class LidarInertialOdometry:
     ) -> np.ndarray:
         """Blend the ICP pose with the IMU prediction and update the gyro bias.
 
-        Rotation: complementary filter, R = R_pred exp(w log(R_pred^T R_icp)) (gyro at high frequency, ICP at low
+        Rotation: complementary filter, R = R_pred exp(w log(R_pred^T R_icp)) (gyro at high frequency, ICP
+        at low
         frequency). Translation: along a horizontal direction the scan constrains weakly (point-to-plane
         information of `source` (N,3) with normals from `down` (M,3), base frame) the ICP correction is scaled
         down towards the constant-velocity prediction.
@@ -631,7 +644,8 @@ class LidarInertialOdometry:
     def _predict_translation(
         self, prop: ImuPropagation, imu: ImuSamples, T_prev: np.ndarray, t_end: float
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Translation prediction over the frame: position (3,) and velocity (3,) of the base at `t_end` in the
+        """Translation prediction over the frame: position (3,) and velocity (3,) of the base at `t_end` in
+        the
         registration frame, from the filtered previous position/velocity and the accelerometer with the
         filtered gravity reaction removed (a = R f - f_rest; f_rest also absorbs the slow part of the
         accelerometer bias). Before gravity is known, or without samples: constant velocity."""

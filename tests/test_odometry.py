@@ -53,7 +53,8 @@ class SyntheticWorld:
         )
 
     def cast(self, o: np.ndarray, d: np.ndarray, n_beams: int, max_range_m: float = 80.0) -> np.ndarray:
-        """Ranges (N,) of rays o (N,3) + s d (N,3) (unit d, beam-major order, N = n_beams x columns); inf for a
+        """Ranges (N,) of rays o (N,3) + s d (N,3) (unit d, beam-major order, N = n_beams x columns); inf
+        for a
         miss."""
         n = len(o)
         hit = np.full(n, np.inf)
@@ -281,7 +282,8 @@ def test_known_motion_recovered(drive: SyntheticDrive) -> None:
 
 
 def test_deskewing_reduces_error() -> None:
-    """Fast turn + vibration: LIO with deskewing beats the same LIO fed the scan as if it were instantaneous."""
+    """Fast turn + vibration: LIO with deskewing beats the same LIO fed the scan as if it were
+    instantaneous."""
     drive = SyntheticDrive(seed=2, yaw_rate=0.8, vib_deg=3.0)
     _, e_desk = run(drive, 20, OdometryConfig())
     _, e_none = run(drive, 20, OdometryConfig(deskew=False))
