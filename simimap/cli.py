@@ -306,11 +306,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_train_similarity(args: argparse.Namespace) -> int:
-    from simimap.experiment import train_similarity_from_sim
+    from sim.datasets import train_similarity_from_sim
 
     out = _prepare_out(Path(args.out), args.force)
-    report = train_similarity_from_sim(out, seed=args.seed, minutes=args.minutes)
-    print(report)
+    pt, metrics = train_similarity_from_sim(out, seed=args.seed, minutes=args.minutes, n_worlds=args.worlds)
+    print(f"wrote {pt}")
+    for k, v in metrics.items():
+        print(f"  {k}: {v}")
+    print("use it: copy the .pt and .toml into simimap/similarity/weights/ (the shipped weights)")
     return 0
 
 
@@ -366,7 +369,8 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train-similarity", help="train the road-similarity U-Net on the testbed's imagery")
     out_args(t)
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--minutes", type=float, default=20.0, help="training time budget")
+    t.add_argument("--minutes", type=float, default=None, help="cap on the training time (default: the config's)")
+    t.add_argument("--worlds", type=int, default=8, help="procedural worlds rendered for training images")
     t.set_defaults(func=cmd_train_similarity)
     return p
 
