@@ -544,9 +544,12 @@ class LidarInertialOdometry:
                 else:
                     self._v_reg = (T_new[:3, 3] - T_prev[:3, 3]) / dt
                 info_xy = self._last_info_xy
-                if self._v_valid:  # the acceleration needs two velocities from the LiDAR
-                    self._update_gravity(T_new[:3, :3], (self._v_reg - v_old) / dt, f_mean)
+                if self._v_valid:  # the centripetal term needs a velocity from the LiDAR
+                    omega = so3_log(T_prev[:3, :3].T @ T_new[:3, :3]) / dt  # base frame, rad/s
+                    a_reg = T_new[:3, :3] @ np.cross(omega, T_new[:3, :3].T @ self._v_reg)
+                    self._update_gravity(T_new[:3, :3], a_reg, f_mean)
                 self._v_valid = True
+                del v_old
                 icp_ok = True
                 if c.deskew:
                     # re-deskew with the velocity ICP just measured before the scan enters the map (one
@@ -617,12 +620,12 @@ class LidarInertialOdometry:
         """Roll/pitch from gravity: filter the accelerometer's gravity reaction in the registration frame and
         rotate the output so that it is +z (the odometry frame's z is up).
 
-        `R_reg_base` (3,3) the current attitude, `a_reg` (3,) the vehicle's acceleration in the registration
-        frame over the frame (from the filtered velocity: it holds the centripetal and longitudinal terms that
-        would otherwise tilt the estimate on every curve and start), `f_mean` (3,) the mean specific force of
-        the frame (base axes). The map is never rotated (ICP keeps registering in its own frame): only the
-        output is. The filtered reaction f_rest (gravity + the slow part of the accelerometer bias) is also
-        what the translation prediction removes.
+        `R_reg_base` (3,3) the current attitude, `a_reg` (3,) the vehicle's centripetal acceleration omega x v
+        in the registration frame (it would otherwise tilt the estimate on every curve; the longitudinal
+        acceleration, whose estimate from LiDAR velocities is too noisy, averages out over the time constant),
+        `f_mean` (3,) the mean specific force of the frame (base axes). The map is never rotated (ICP keeps
+        registering in its own frame): only the output is. The filtered reaction f_rest (gravity + the slow
+        part of the accelerometer bias) is also what the translation prediction removes.
         """
         if f_mean is None:
             return

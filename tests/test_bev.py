@@ -454,7 +454,7 @@ def test_odometry_poses_keep_the_image_consistent(smoke_drive) -> None:
     print(f"overlap {both.sum() / bev_t.observed.sum():.2f} median diff {np.median(diff)} r_odo {r:.3f} "
           f"r_true {r_t:.3f}")
     assert np.median(diff) < 10
-    # the image built on odometry poses matches the ground nearly as well as the one on true poses: the LIO's
-    # error over the window (decimetres, a tenth of a degree on this feature-poor smoke scene) smears it a little
+    # the image built on odometry poses matches the ground nearly as well as the one on true poses: the
+    # LIO error over the window (decimetres, a tenth of a degree on this feature-poor scene) smears it a bit
     assert r > 0.45 and r > r_t - 0.1, (r, r_t)
 
