@@ -63,12 +63,15 @@ class OdometryConfig(Config):
     voxel_size_m: float | None = Field(None, gt=0.05, le=5.0)  # kiss-icp map voxel; None: max_range / 100
     max_range_m: float | None = Field(None, gt=1.0)  # None: the LiDAR's max range
     min_range_m: float | None = Field(None, ge=0.0)  # None: the LiDAR's min range (at least 2 m: own vehicle)
-    max_points_per_voxel: int = Field(20, ge=1, le=200)
+    # 5 points per voxel, 2x source voxels and 30 iterations (kiss-icp: 20, 1.5, 500) cut the frame cost 2.3x
+    # (smoke 174 -> 75 ms, default 465 -> 192 ms on 2 cores); final error over 64 m of smoke 0.61 -> 0.51 m,
+    # over 30 m of default 0.06 -> 0.15 m (measured over 150/80 frames)
+    max_points_per_voxel: int = Field(5, ge=1, le=200)
     # kiss-icp's adaptive correspondence threshold starts here until the vehicle has moved (kiss: 2 m); the
     # IMU prediction is good to centimetres, so the LIO can start tighter ("kiss" mode keeps kiss-icp's 2 m)
     initial_threshold_m: float = Field(2.0, gt=0.0)
-    max_iterations: int = Field(500, ge=1)  # ICP iterations (kiss-icp's default 500; it stops on convergence)
-    source_voxel_factor: float = Field(1.5, ge=0.5, le=5.0)  # registration points: voxel x this (kiss: 1.5)
+    max_iterations: int = Field(30, ge=1)  # ICP iterations (kiss-icp's default 500; it stops on convergence)
+    source_voxel_factor: float = Field(2.0, ge=0.5, le=5.0)  # registration points: voxel x this (kiss: 1.5)
     max_num_threads: int = Field(0, ge=0)  # kiss-icp's threads; 0: all cores
     min_points: int = Field(300, ge=10)  # fewer finite points than this: the scan is unusable
     max_gap_factor: float = Field(2.5, gt=1.0)  # a frame period above this times the nominal one is a gap
