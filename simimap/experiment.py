@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from simimap.methods import MapPrior
 from simimap.bev import BevConfig
 from simimap.geo import GeoFrame, GeoRaster, MapCanvas, gnss_pose_map
 from simimap.logio import Log
+from simimap.methods import MapPrior
 from simimap.metrics import localization_metrics
 from simimap.pipeline import Localizer, PipelineConfig, RunRecord
 from simimap.trajectory import plot_trajectories, write_tum

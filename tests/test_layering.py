@@ -56,6 +56,9 @@ def test_import_simimap_is_light():
     import subprocess
     import sys
 
-    code = "import sys, simimap, simimap.types, simimap.geo; print(sorted(m for m in ('torch','mujoco','kiss_icp') if m in sys.modules))"
+    code = (
+        "import sys, simimap, simimap.types, simimap.geo; "
+        "print(sorted(m for m in ('torch', 'mujoco', 'kiss_icp') if m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.strip() == "[]"
