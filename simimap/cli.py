@@ -175,6 +175,7 @@ class SweepSuite(BaseModel):
 
 def load_suite(path: Path) -> SweepSuite:
     import tomllib
+
     from pydantic import ValidationError
 
     if not path.is_file():

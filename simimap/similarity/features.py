@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import tomllib
 from functools import lru_cache
 from pathlib import Path
 
 import cv2
 import numpy as np
-import tomllib
 import torch
 import torch.nn.functional as F
 
