@@ -339,7 +339,7 @@ def build_parser() -> argparse.ArgumentParser:
     scene_args(r)
     r.add_argument("--method", choices=METHOD_CHOICES, default="simimappose")
     out_args(r, required=False)
-    r.add_argument("--save-bev", metavar="DIR", help="also write BEV and similarity images to DIR")
+    r.add_argument("--save-bev", metavar="DIR", help="also write the BEV image every 10 frames to DIR (PNG)")
     r.add_argument("--cache-dir", help="satellite similarity cache (default: .cache/simimap in the cwd)")
     r.set_defaults(func=cmd_run)
 
