@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 run: $(STAMP)
-	MUJOCO_GL=egl $(BIN)/simimap run scenes/default.toml --method all --out results/default
+	MUJOCO_GL=egl $(BIN)/simimap run scenes/default.toml --method all --out results/default --force
 
 test: $(STAMP)
 	$(BIN)/ruff check sim simimap tests benchmarks
