@@ -13,7 +13,8 @@ import dataclasses
 import logging
 import time
 from collections import defaultdict
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,7 +23,7 @@ from simimap.bev import BevBuilder, BevConfig
 from simimap.config import Config
 from simimap.methods import MapPrior, MethodConfig, make_method
 from simimap.odometry import LidarInertialOdometry, OdometryConfig
-from simimap.types import BevImage, Estimate, Frame, GnssFix, Health, Pose2, SensorRig, TruthState
+from simimap.types import BevImage, Estimate, Frame, GnssFix, Pose2, SensorRig, TruthState
 
 log = logging.getLogger(__name__)
 
@@ -51,23 +52,14 @@ class RunRecord:
     sim_time_s: float = 0.0
 
 
-class _Stopwatch:
-    """Accumulates wall seconds per stage name."""
-
-    def __init__(self, sink: dict[str, float]) -> None:
-        self.sink = sink
-
-    def __call__(self, name: str):
-        sink = self.sink
-
-        class _Ctx:
-            def __enter__(self):
-                self.t0 = time.perf_counter()
-
-            def __exit__(self, *exc):
-                sink[name] += time.perf_counter() - self.t0
-
-        return _Ctx()
+@contextmanager
+def _timed(sink: dict[str, float], stage: str) -> Iterator[None]:
+    """Add the wall seconds of the block to sink[stage]."""
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        sink[stage] += time.perf_counter() - t0
 
 
 class Localizer:
@@ -94,23 +86,22 @@ class Localizer:
             m.reset(init_pose_map, t0_s)
         self.record = RunRecord()
         self.last_bev: BevImage | None = None  # the latest BEV image (for --save-bev and figures)
-        self._shared = _Stopwatch(self.record.stage_s["shared"])
+        self._shared = self.record.stage_s["shared"]
 
     def step(self, frame: Frame) -> dict[str, Estimate]:
         rec = self.record
         blind = dataclasses.replace(frame, truth=None)
-        with self._shared("odometry"):
+        with _timed(self._shared, "odometry"):
             odom = self.odometry.update(blind)
         bev = None
         if self.bev is not None:
-            with self._shared("bev"):
+            with _timed(self._shared, "bev"):
                 bev = self.bev.update(blind, odom)
             self.last_bev = bev
         out: dict[str, Estimate] = {}
         for name, method in self.methods.items():
-            t0 = time.perf_counter()
-            est = method.step(blind, odom, bev)
-            rec.stage_s[name]["method"] += time.perf_counter() - t0
+            with _timed(rec.stage_s[name], "method"):
+                est = method.step(blind, odom, bev)
             for stage, seconds in method.pop_stage_seconds().items():
                 rec.stage_s[name][stage] += seconds
             rec.estimates[name].append(est)
@@ -123,13 +114,3 @@ class Localizer:
         rec.frames += 1
         rec.sim_time_s = frame.t_s
         return out
-
-    def run(self, frames: Iterable[Frame]) -> Iterator[dict[str, Estimate]]:
-        for frame in frames:
-            yield self.step(frame)
-
-
-def health_summary(estimates: Sequence[Estimate]) -> dict[str, float]:
-    """Fraction of frames in each health state."""
-    n = max(len(estimates), 1)
-    return {h.value: sum(e.health is h for e in estimates) / n for h in Health}
