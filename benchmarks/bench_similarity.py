@@ -202,8 +202,9 @@ def main(argv: list[str] | None = None) -> int:
         }
     results["bev_ms_per_frame"] = float(np.median(bev_ms))
     if args.real_bev_frames > 0:
-        real = _real_bev(args.real_bev_scene, args.real_bev_frames, 10, bev_cfg, extractor)
+        real = real_bev_conditions(args.real_bev_scene, args.real_bev_frames, 10, bev_cfg, extractor)
         tiles = [[], []]
+        real.pop("_world"), real.pop("_pose", None)
         for name, d in real.items():
             if d["images"] is not None:
                 img, sim_img, _ = d.pop("images")
@@ -271,7 +272,7 @@ def _schedules(world, route, cum, bev_cfg, extractor, disk, n_frames: int) -> li
     return out
 
 
-def _real_bev(scene: str, n_frames: int, every: int, bev_cfg, extractor, score_from: int = 50) -> dict:
+def real_bev_conditions(scene: str, n_frames: int, every: int, bev_cfg, extractor, score_from: int = 50) -> dict:
     """Real BEV images: the simulator drives `scene` for n_frames LiDAR periods per condition; BevBuilder
     (simimap.bev) builds the BEV from the simulated LiDAR + cameras (RGB by day, IR at night) with the true
     poses as odometry (this isolates the similarity stage from odometry drift); BevSimilarity runs on every
@@ -316,6 +317,7 @@ def _real_bev(scene: str, n_frames: int, every: int, bev_cfg, extractor, score_f
                 own = _mean_colour_at(bev.pixels, polyline_pixels(bev.odom_to_px(np.asarray(traj)), 3.0))
                 aucs_rgb.append(roc_auc(_colour_score(bev.pixels, own), truth, bev.observed))
                 shown = (bev.pixels.copy(), sim_img, truth)
+                out.setdefault("_pose", {})[name] = p
         out[name] = {
             "similarity_auc": float(np.mean(aucs)) if aucs else float("nan"),
             "rgb_own_road_auc": float(np.mean(aucs_rgb)) if aucs_rgb else float("nan"),
@@ -324,6 +326,7 @@ def _real_bev(scene: str, n_frames: int, every: int, bev_cfg, extractor, score_f
             "images": shown,
         }
         log.info("real BEV %s: %s", name, {k: v for k, v in out[name].items() if k != "images"})
+    out["_world"] = world
     return out
 
 
