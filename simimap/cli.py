@@ -7,6 +7,7 @@ a recorded or real log without MuJoCo installed.
 from __future__ import annotations
 
 import argparse
+import itertools
 import logging
 import os
 import sys
@@ -112,12 +113,11 @@ def run_simulated(
     duration = world_route_duration_s(world, scenario)
     total = int(duration * scenario.sensors.lidar.rate_hz)
 
-    def chain():
-        yield first
-        yield from stream
-
     on_frame = _bev_saver(save_bev_dir) if save_bev_dir else None
-    loc = localize(chain(), simulation.rig, prior, methods, cfg, init, first.t_s - 1e-6, total, progress, on_frame)
+    loc = localize(
+        itertools.chain([first], stream), simulation.rig, prior, methods, cfg, init, first.t_s - 1e-6, total,
+        progress, on_frame,
+    )
     gt = truth_xy_yaw(loc.record.truth)
     gt_z = np.array([s.T_map_base[2, 3] for s in loc.record.truth])
     config = {"scenario": scenario.model_dump(mode="json"), "localization": cfg.model_dump(mode="json"),
@@ -125,7 +125,8 @@ def run_simulated(
     extra = {"sim_wall_s": sim_wall[0], "prior_wall_s": t_prior,
              "sim_realtime_factor": loc.record.sim_time_s / sim_wall[0] if sim_wall[0] > 0 else float("inf"),
              "drive_season": scenario.drive.season.value, "time_of_day": scenario.drive.time_of_day.value,
-             "capture_season": scenario.satellite.capture_season.value}
+             "capture_season": scenario.satellite.capture_season.value,
+             "sim_failure": simulation.failure}  # None, or why the drive ended early (stuck, rolled over)
     results = write_all(out_dir, loc, scenario.name, gt, gt_z, init, config, extra, world.route_xy_map_m)
     head = (f"{scenario.name}: {scenario.drive.season.value} {scenario.drive.time_of_day.value} drive, "
             f"{loc.record.frames} frames, {loc.record.sim_time_s:.0f} s simulated; results in {out_dir}")
