@@ -82,12 +82,11 @@ def run_simulated(
 ) -> str:
     """Simulate `scenario` once and localize it with every method in `methods`; write results; return the
     summary table. (Used by `simimap run` and by the benchmarks.)"""
-    import numpy as np
 
     from sim.simulation import Simulation
     from sim.world.generate import generate_world
     from sim.world.orthophoto import satellite_map
-    from simimap.experiment import build_prior, initial_pose, localize, summary_table, truth_xy_yaw, write_all
+    from simimap.experiment import build_prior, initial_pose, localize, summary_table, truth_trajectory, write_all
 
     t_start = time.perf_counter()
     world = generate_world(scenario)
@@ -118,8 +117,7 @@ def run_simulated(
         itertools.chain([first], stream), simulation.rig, prior, methods, cfg, init, first.t_s - 1e-6, total,
         progress, on_frame,
     )
-    gt = truth_xy_yaw(loc.record.truth)
-    gt_z = np.array([s.T_map_base[2, 3] for s in loc.record.truth])
+    gt, gt_z = truth_trajectory(loc.record.truth)
     config = {"scenario": scenario.model_dump(mode="json"), "localization": cfg.model_dump(mode="json"),
               "methods": list(methods)}
     extra = {"sim_wall_s": sim_wall[0], "prior_wall_s": t_prior,

@@ -69,9 +69,10 @@ def initial_pose(frame: Frame, geo: GeoFrame, position_error_m: float, yaw_error
                  base.yaw_rad + yaw_err)
 
 
-def truth_xy_yaw(truth: Sequence[TruthState]) -> np.ndarray:
-    """(N,3) [x_m, y_m, yaw_rad] of truth states."""
-    return np.array([pose2_from_matrix(s.T_map_base).as_array() for s in truth])
+def truth_trajectory(truth: Sequence[TruthState]) -> tuple[np.ndarray, np.ndarray]:
+    """Truth states as (N,3) [x_m, y_m, yaw_rad] planar poses and (N,) heights z_m (map frame)."""
+    xy_yaw = np.array([pose2_from_matrix(s.T_map_base).as_array() for s in truth])
+    return xy_yaw, np.array([s.T_map_base[2, 3] for s in truth])
 
 
 def odometry_in_map(record: RunRecord, init_pose_map: Pose2) -> np.ndarray:
@@ -281,8 +282,7 @@ def run_replay(log_path: Path, methods: Sequence[str], out_dir: Path, cache_dir:
         cfg = PipelineConfig(bev=BevConfig(modality=Modality.IR if night else Modality.RGB))
     loc = localize(frames, lg.rig, prior, methods, cfg, init, first.t_s - 1e-6, len(lg), progress)
     if len(loc.record.truth) == loc.record.frames:
-        gt = truth_xy_yaw(loc.record.truth)
-        gt_z = np.array([s.T_map_base[2, 3] for s in loc.record.truth])
+        gt, gt_z = truth_trajectory(loc.record.truth)
     else:
         if any(g is None for g in loc.record.gnss):
             raise ValueError(f"{log_path}: the log has neither truth nor a GNSS fix in every frame to score against")
