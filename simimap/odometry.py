@@ -37,6 +37,7 @@ from __future__ import annotations
 import logging
 from typing import Literal
 
+import numba
 import numpy as np
 from kiss_icp.config import load_config
 from kiss_icp.kiss_icp import KissICP
@@ -63,17 +64,25 @@ class OdometryConfig(Config):
     voxel_size_m: float | None = Field(None, gt=0.05, le=5.0)  # kiss-icp map voxel; None: max_range / 100
     max_range_m: float | None = Field(None, gt=1.0)  # None: the LiDAR's max range
     min_range_m: float | None = Field(None, ge=0.0)  # None: the LiDAR's min range (at least 2 m: own vehicle)
-    # 5 points per voxel, 2x source voxels and 30 iterations (kiss-icp: 20, 1.5, 500) cut the frame cost 2.3x
-    # (smoke 174 -> 75 ms, default 465 -> 192 ms on 2 cores); final error over 64 m of smoke 0.61 -> 0.51 m,
-    # over 30 m of default 0.06 -> 0.15 m (measured over 150/80 frames)
-    max_points_per_voxel: int = Field(5, ge=1, le=200)
+    # Cost: kiss-icp's registration costs ~1-2 us per source point per iteration (27 voxel lookups, up to
+    # max_points_per_voxel points each) and converges slowly along weakly constrained directions (15-20
+    # iterations on the default route), so it dominates the frame. 3 points per voxel, 4x source voxels (~2k
+    # points) and 8 iterations (kiss-icp: 20, 1.5, 500) cut the registration work ~8x: over the first 588 m of
+    # the default route the frame takes 58 ms (2 idle cores; 5 points/voxel and 30 iterations took 457 ms with
+    # the other core busy, 4x sources and 8 iterations 82 ms), the drift grows from 0.09 to 0.13 % and the ATE
+    # from 0.50 to 0.68 m. An ICP cut short leaves part of its correction to the next frame, against the same
+    # map: a lag, not an accumulating error. "kiss" mode registers with the same budget.
+    max_points_per_voxel: int = Field(3, ge=1, le=200)
     # kiss-icp's adaptive correspondence threshold starts here until the vehicle has moved (kiss: 2 m); the
     # IMU prediction is good to centimetres, so the LIO can start tighter ("kiss" mode keeps kiss-icp's 2 m)
     initial_threshold_m: float = Field(2.0, gt=0.0)
-    max_iterations: int = Field(30, ge=1)  # ICP iterations (kiss-icp's default 500; it stops on convergence)
-    source_voxel_factor: float = Field(2.0, ge=0.5, le=5.0)  # registration points: voxel x this (kiss: 1.5)
+    max_iterations: int = Field(8, ge=1)  # ICP iterations (kiss-icp's default 500; it stops on convergence)
+    source_voxel_factor: float = Field(4.0, ge=0.5, le=8.0)  # registration points: voxel x this (kiss: 1.5)
     max_num_threads: int = Field(0, ge=0)  # kiss-icp's threads; 0: all cores
     min_points: int = Field(300, ge=10)  # fewer finite points than this: the scan is unusable
+    # re-deskew a scan with the velocity ICP measured only if that moves its points by more than this (the
+    # velocity change times the scan's span); below it the map would not see the difference
+    redeskew_tolerance_m: float = Field(0.02, ge=0.0)
     max_gap_factor: float = Field(2.5, gt=1.0)  # a frame period above this times the nominal one is a gap
     # ICP acceptance gate: the departure from the IMU prediction must stay below these (per frame)
     max_deviation_m: float = Field(0.75, gt=0.0)
@@ -85,6 +94,7 @@ class OdometryConfig(Config):
     # Geometry check: information (sum of n n^T over points, per point) below this along a direction makes the
     # translation along it fall back towards the prediction. 1/3 is isotropic; a flat plane gives 0 in-plane.
     degeneracy_information: float = Field(0.02, ge=0.0, le=1.0 / 3.0)
+    normal_samples: int = Field(1500, ge=50)  # source points whose normals give the information
     # Planar increment standard deviations for a healthy frame: base + per metre travelled
     sigma_xy_m: float = Field(0.02, ge=0.0)
     sigma_xy_per_m: float = Field(0.01, ge=0.0)
@@ -261,12 +271,78 @@ class ImuPropagation:
     def deskew(self, points_base_m: np.ndarray, t_point_s: np.ndarray) -> np.ndarray:
         """(N,3) points, each in the base frame at its own time (N,), -> (N,3) in the base frame at the
         end."""
-        tk = self.t_knots_s
-        phi = np.stack([np.interp(t_point_s, tk, self.phi_knots[:, i]) for i in range(3)], axis=1)
-        pos = np.stack([np.interp(t_point_s, tk, self.p_knots_m[:, i]) for i in range(3)], axis=1)
-        q = so3_rotate(phi, points_base_m) + pos  # R_start_i p_i + p_start_i: in the start frame
         Te = self.end_transform()
-        return (q - Te[:3, 3]) @ Te[:3, :3]  # R_e^T (q - p_e)
+        return _deskew_points(
+            np.ascontiguousarray(points_base_m, dtype=np.float64),
+            np.ascontiguousarray(t_point_s, dtype=np.float64),
+            self.t_knots_s,
+            self.phi_knots,
+            self.p_knots_m,
+            Te[:3, :3].copy(),
+            Te[:3, 3].copy(),
+        )
+
+
+@numba.njit(cache=True)
+def _deskew_points(p, t, tk, phi_k, pos_k, R_end, p_end):
+    """Kernel of `ImuPropagation.deskew`: per point, the rotation vector and position interpolated linearly
+    between the knots (clamped at the ends, as np.interp), Rodrigues rotation into the interval's start frame,
+    then R_end^T (q - p_end) into the end frame. One pass, no temporaries (the numpy version took 20 ms per
+    83k-point scan)."""
+    n = p.shape[0]
+    k_last = tk.shape[0] - 1
+    out = np.empty((n, 3))
+    for i in range(n):
+        ti = t[i]
+        j = np.searchsorted(tk, ti, side="right") - 1
+        if j < 0:
+            j, a = 0, 0.0
+        elif j >= k_last:
+            j, a = k_last - 1, 1.0
+        else:
+            a = (ti - tk[j]) / (tk[j + 1] - tk[j])
+        if k_last == 0:
+            j, a = 0, 0.0
+        jn = min(j + 1, k_last)
+        wx = phi_k[j, 0] + a * (phi_k[jn, 0] - phi_k[j, 0])
+        wy = phi_k[j, 1] + a * (phi_k[jn, 1] - phi_k[j, 1])
+        wz = phi_k[j, 2] + a * (phi_k[jn, 2] - phi_k[j, 2])
+        x, y, z = p[i, 0], p[i, 1], p[i, 2]
+        th = np.sqrt(wx * wx + wy * wy + wz * wz)
+        if th < 1e-8:
+            sa, sb = 1.0, 0.5
+        else:
+            sa, sb = np.sin(th) / th, (1.0 - np.cos(th)) / (th * th)
+        c1x, c1y, c1z = wy * z - wz * y, wz * x - wx * z, wx * y - wy * x
+        c2x, c2y, c2z = wy * c1z - wz * c1y, wz * c1x - wx * c1z, wx * c1y - wy * c1x
+        qx = x + sa * c1x + sb * c2x + pos_k[j, 0] + a * (pos_k[jn, 0] - pos_k[j, 0]) - p_end[0]
+        qy = y + sa * c1y + sb * c2y + pos_k[j, 1] + a * (pos_k[jn, 1] - pos_k[j, 1]) - p_end[1]
+        qz = z + sa * c1z + sb * c2z + pos_k[j, 2] + a * (pos_k[jn, 2] - pos_k[j, 2]) - p_end[2]
+        out[i, 0] = R_end[0, 0] * qx + R_end[1, 0] * qy + R_end[2, 0] * qz
+        out[i, 1] = R_end[0, 1] * qx + R_end[1, 1] * qy + R_end[2, 1] * qz
+        out[i, 2] = R_end[0, 2] * qx + R_end[1, 2] * qy + R_end[2, 2] * qz
+    return out
+
+
+@numba.njit(cache=True)
+def _in_range_to_base(p_lidar, t, T_base_lidar, min_range, max_range):
+    """Points (N,3) in the LiDAR frame with finite coordinates, a finite time and a range in [min, max] ->
+    (M,3) in the base frame and their times (M,). One pass (numpy's masks took 18 ms per 83k-point scan)."""
+    n = p_lidar.shape[0]
+    out = np.empty((n, 3))
+    t_out = np.empty(n)
+    T = T_base_lidar
+    m = 0
+    for i in range(n):
+        x, y, z = p_lidar[i, 0], p_lidar[i, 1], p_lidar[i, 2]
+        r = np.sqrt(x * x + y * y + z * z)
+        if not (min_range <= r <= max_range) or not np.isfinite(t[i]):  # NaN fails the comparison
+            continue
+        for k in range(3):
+            out[m, k] = T[k, 0] * x + T[k, 1] * y + T[k, 2] * z + T[k, 3]
+        t_out[m] = t[i]
+        m += 1
+    return out[:m], t_out[:m]
 
 
 def pca_normals(query_m: np.ndarray, cloud_m: np.ndarray, k: int = 12, radius_m: float = 2.0) -> np.ndarray:
@@ -364,8 +440,8 @@ class LidarInertialOdometry:
 
     # -- input checks ----------------------------------------------------------------------------------------
 
-    def _usable_points(self, frame: Frame) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """Finite, in-range scan points in the base frame (at their own times), their times and rings."""
+    def _usable_points(self, frame: Frame) -> tuple[np.ndarray, np.ndarray] | None:
+        """Finite, in-range scan points (N,3) in the base frame (each at its own time) and their times (N,)."""
         scan = frame.scan
         if scan is None:
             return None
@@ -373,23 +449,19 @@ class LidarInertialOdometry:
         if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
             return None
         t = np.asarray(scan.t_point_s, dtype=np.float64)
-        ring = np.asarray(scan.ring)
         if len(t) != len(p):
             log.warning("frame %d: %d points but %d timestamps; scan ignored", frame.index, len(p), len(t))
             return None
-        if len(ring) != len(p):
-            ring = np.zeros(len(p), dtype=np.uint16)
-        r = np.linalg.norm(p, axis=1)
-        ok = np.isfinite(r) & np.isfinite(t) & (r >= self._min_range) & (r <= self._max_range)
-        if ok.sum() < self.cfg.min_points:
+        p_base, t = _in_range_to_base(
+            np.ascontiguousarray(p), np.ascontiguousarray(t), self._T_base_lidar, self._min_range, self._max_range
+        )
+        if len(t) < self.cfg.min_points:
             return None
-        p, t, ring = p[ok], t[ok], ring[ok]
-        p_base = p @ self._T_base_lidar[:3, :3].T + self._T_base_lidar[:3, 3]
         if float(np.ptp(t)) <= 0.0:
             # all stamps equal (a global-shutter or badly stamped scan): nothing to deskew, and kiss-icp would
             # abort on it; give every point the frame stamp
             t = np.full(len(t), float(frame.t_s))
-        return p_base, t, ring
+        return p_base, t
 
     # -- main ------------------------------------------------------------------------------------------------
 
@@ -443,7 +515,7 @@ class LidarInertialOdometry:
             self._frames = 1
             if usable is None:
                 return self._output(t, self._T, Health.DEGRADED, None)
-            p_base, t_pt, ring = usable
+            p_base, t_pt = usable
             # deskew with the gyro only (velocity unknown yet)
             prop = ImuPropagation.integrate(
                 float(t_pt.min()),
@@ -507,7 +579,7 @@ class LidarInertialOdometry:
             log.info("frame %d: no usable scan: predicting with the IMU", frame.index)
             health = Health.DEGRADED
         else:
-            p_base, t_pt, ring = usable
+            p_base, t_pt = usable
             pts = prop.deskew(p_base, t_pt) if c.deskew else p_base
             self.last_deskewed_base_m = pts
             down = voxel_down_sample(pts, self._kcfg.mapping.voxel_size * 0.5)
@@ -539,7 +611,6 @@ class LidarInertialOdometry:
             else:
                 self._threshold.update_model_deviation(dev)
                 T_new = self._fuse(T_pred, T_icp, dt, source, down)
-                v_old = self._v_reg.copy()
                 e = T_new[:3, 3] - T_pred[:3, 3]  # innovation (after the geometry check)
                 if use_filter:
                     T_new[:3, 3] = T_pred[:3, 3] + c.icp_position_gain * e
@@ -552,12 +623,12 @@ class LidarInertialOdometry:
                     a_reg = T_new[:3, :3] @ np.cross(omega, T_new[:3, :3].T @ self._v_reg)
                     self._update_gravity(T_new[:3, :3], a_reg, f_mean)
                 self._v_valid = True
-                del v_old
                 icp_ok = True
-                if c.deskew:
+                v_new = T_new[:3, :3].T @ self._v_reg
+                skew_change_m = float(np.linalg.norm(v_new - self._v_base)) * (t - t_start)
+                if c.deskew and (skew_change_m > c.redeskew_tolerance_m or self._frames == 1):
                     # re-deskew with the velocity ICP just measured before the scan enters the map (one
-                    # iteration of the deskew/register loop); this matters most when the motion changed
-                    v_new = T_new[:3, :3].T @ self._v_reg
+                    # iteration of the deskew/register loop); this matters when the motion changed
                     prop = ImuPropagation.integrate(
                         t_start, t, frame.imu, self._R_base_imu, self._gyro_bias, self._omega_base, v_new
                     )
@@ -604,7 +675,11 @@ class LidarInertialOdometry:
         t_new = T_icp[:3, 3].copy()
         self._last_info_xy = None
         if c.degeneracy_information > 0.0:
-            normals = pca_normals(source, down)
+            # the information is a mean over points: a stride sample of at most `normal_samples` gives it
+            # to a few per cent at a fraction of the cost of all source points
+            stride = max(1, -(-len(source) // c.normal_samples))
+            cloud_stride = max(1, -(-len(down) // (8 * c.normal_samples)))
+            normals = pca_normals(source[::stride], down[::cloud_stride])
             used = np.linalg.norm(normals, axis=1) > 0
             if used.sum() >= 50:
                 n_odom = normals[used] @ T_icp[:3, :3].T
@@ -696,7 +771,7 @@ class LidarInertialOdometry:
             self._kiss.last_pose = self._kiss.last_pose @ self._kiss.last_delta
             health = Health.DEGRADED
         else:
-            p_base, t_pt, _ = usable
+            p_base, t_pt = usable
             span = float(np.ptp(t_pt))
             # kiss-icp normalizes timestamps to [0,1] over the scan and aborts if they are all equal: an empty
             # array switches its deskew off instead.
