@@ -339,3 +339,23 @@ def test_bad_frames_degrade_not_crash(drive: SyntheticDrive, mode: str) -> None:
     flat = np.full(len(s12.t_point_s), s12.t_s)
     out = odo.update(_bad(frames[12], scan=LidarScan(s12.t_s, s12.points_lidar_m, flat, s12.ring)))
     assert np.all(np.isfinite(out.T_odom_base))
+
+
+def test_partly_invalid_scan_keeps_the_valid_points(drive: SyntheticDrive) -> None:
+    """Non-finite points, non-finite stamps and points outside [min, max] range are dropped; the rest come out
+    in the base frame with their own stamps (a scan with a few bad returns stays usable)."""
+    odo = LidarInertialOdometry(drive.rig, OdometryConfig())
+    s = drive.frame(3).scan
+    p, t = s.points_lidar_m.astype(np.float64).copy(), s.t_point_s.astype(np.float64).copy()
+    p[0] = np.nan
+    t[1] = np.inf
+    p[2] = p[2] / np.linalg.norm(p[2]) * 0.5 * odo._min_range  # inside the blind zone
+    p[3] = p[3] / np.linalg.norm(p[3]) * 2.0 * odo._max_range  # beyond the maximum range
+    frame = _bad(drive.frame(3), scan=LidarScan(s.t_s, p, t, s.ring))
+    p_base, t_out = odo._usable_points(frame)
+    r = np.linalg.norm(p, axis=1)
+    keep = np.isfinite(r) & np.isfinite(t) & (r >= odo._min_range) & (r <= odo._max_range)
+    assert keep[4:].all() and not keep[:4].any()
+    T = drive.rig.lidar.T_base_lidar
+    np.testing.assert_allclose(p_base, p[keep] @ T[:3, :3].T + T[:3, 3], atol=1e-12)
+    np.testing.assert_array_equal(t_out, t[keep])
