@@ -1,6 +1,7 @@
 """Odometry benchmark: kiss-icp alone vs the LiDAR-inertial odometry (simimap.odometry) on simulated drives.
 
-Both odometries consume the same simulated frames (cameras off), one simulation per scene. Reported per scene
+Both odometries consume the same simulated frames (cameras off), one simulation per scene, with the same
+kiss-icp registration budget (OdometryConfig: points per voxel, ICP iterations). Reported per scene
 and mode: KITTI-style translational drift (% of distance, over all segments of 100, 200, ..., 800 m that fit,
 started every 10 frames) and rotational drift (deg/100 m), ATE (paper eq. 7: mean planar position error with
 the
