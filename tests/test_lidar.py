@@ -7,16 +7,18 @@ import pytest
 
 from sim.scenario import LidarConfig, Scenario
 from sim.sensors.lidar import (
+    GROUND_VEGETATION_H_K,
     HIT_FOLIAGE,
     HIT_NONE,
     HIT_ROCK,
     HIT_TERRAIN,
     HIT_TRUNK,
+    GroundVegetation,
     LidarSensor,
     beam_elevations_rad,
     range_image,
 )
-from sim.world.model import ObjectKind, Objects, World
+from sim.world.model import LandCover, ObjectKind, Objects, World
 from simimap.geo import GeoFrame, MapCanvas
 
 
@@ -332,3 +334,44 @@ def test_fast_object_pass_matches_the_per_ray_reference_exactly():
         assert {HIT_TRUNK, HIT_FOLIAGE, HIT_ROCK} <= set(np.unique(k1).tolist())
         assert np.array_equal(k1, k2) and np.array_equal(o1, o2)
         assert np.array_equal(r1, r2)
+
+
+def test_ground_vegetation_returns_lie_in_the_layer_and_bare_ground_is_unchanged():
+    """With a 0.3 m grass layer on the west half (x < 0) of the world and bare ground on the east half, a terrain
+    return in the west comes from the ray's last h / sin(descent) metres before the ground (inside the layer), most
+    of them above the ground, and in the east exactly from where it came without the layer."""
+    w = synthetic_world()
+    h = np.zeros(w.canvas.shape)
+    xs, _ = w.canvas.pixel_centers_map_m()
+    h[:, xs < 0] = 0.3
+    veg = GroundVegetation(w.canvas, h, np.where(h > 0, 2.8, 0.0))
+    cfg = LidarConfig(beams=32, azimuth_steps=256, dropout=0.0, range_noise_std_m=0.0, ground_vegetation=True)
+    T, t = column_poses(w, cfg.azimuth_steps)
+    plain = LidarSensor(w, cfg.model_copy(update={"ground_vegetation": False}), np.eye(4))
+    s_bare = plain.scan(T, t, np.random.default_rng(1))
+    s_veg = LidarSensor(w, cfg, np.eye(4), vegetation=veg).scan(T, t, np.random.default_rng(1))
+    assert s_veg.points_lidar_m.shape == s_bare.points_lidar_m.shape  # the same rays return, in the same order
+    bare = to_map(s_bare, T, t)
+    r_bare = np.linalg.norm(s_bare.points_lidar_m, axis=1)
+    shorter = r_bare - np.linalg.norm(s_veg.points_lidar_m, axis=1)
+    descend = -s_bare.points_lidar_m[:, 2] / r_bare  # the LiDAR is level: its z is the map's
+    west, east = bare[:, 0] < -0.5, bare[:, 0] > 0.5
+    assert west.sum() > 500 and east.sum() > 500
+    assert shorter[west].min() > -1e-9 and np.all(shorter[west] <= 0.3 / descend[west] + 1e-9)
+    assert np.mean(shorter[west] > 0.05) > 0.5
+    np.testing.assert_allclose(shorter[east], 0.0, atol=1e-9)
+    with pytest.raises(ValueError, match="extinction"):
+        GroundVegetation(w.canvas, h, np.zeros_like(h))
+
+
+def test_ground_vegetation_of_a_generated_world_follows_its_land_cover():
+    from sim.scenario import load_scenario
+    from sim.world.generate import generate_world
+    from sim.world.landcover import landcover_raster
+
+    world = generate_world(load_scenario("smoke"))
+    veg = GroundVegetation.of_world(world)
+    cls = landcover_raster(world, world.canvas)
+    for cover, (h_m, k_per_m) in GROUND_VEGETATION_H_K.items():
+        assert np.all(veg.height_m[cls == cover] == h_m) and np.all(veg.extinction_per_m[cls == cover] == k_per_m)
+    assert np.all(veg.height_m[cls == LandCover.TRAIL] == 0.0)

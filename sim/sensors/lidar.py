@@ -48,7 +48,8 @@ import numpy as np
 
 from sim.scenario import LidarConfig
 from sim.sensors.noise import dropout_mask
-from sim.world.model import ObjectKind, World
+from sim.world.model import LandCover, ObjectKind, World
+from simimap.geo import MapCanvas
 from simimap.types import LidarModel, LidarScan
 
 log = logging.getLogger(__name__)
@@ -64,6 +65,20 @@ DEFAULT_CROWN_EXTINCTION_PER_M = 0.4
 DEFAULT_BUSH_EXTINCTION_PER_M = 0.9
 
 _OBJ_GRID_CELL_M = 4.0  # side of the uniform object grid cells
+
+# Ground vegetation (LidarConfig.ground_vegetation): the terrain is a bare heightfield, but most of the ground
+# beside the trails carries grass, herbs or low shrubs that a beam meets before the soil. Each land-cover class
+# gets a layer of height h over the ground with Beer-Lambert extinction k = G * LAD, G = 0.5 and leaf area
+# density LAD = LAI / h, the LAI from Asner, Scurlock & Hicke, "Global synthesis of leaf area index
+# observations", Global Ecology & Biogeography 12 (2003) 191-205 (grasslands 1.7, shrublands 2.1; herb layer
+# of a forest floor about 0.5). A beam crossing the layer's top returns at an exponential depth along the ray
+# (mean 1/k) if that lies before the ground, else from the ground: returns in grass scatter up to h above the
+# soil, independently in every scan, as a real LiDAR's do.
+GROUND_VEGETATION_H_K = {  # LandCover -> (layer height m, extinction 1/m)
+    LandCover.GRASS: (0.30, 0.5 * 1.7 / 0.30),
+    LandCover.SHRUB: (0.50, 0.5 * 2.1 / 0.50),
+    LandCover.FOREST: (0.10, 0.5 * 0.5 / 0.10),
+}
 
 
 def beam_elevations_rad(cfg: LidarConfig) -> np.ndarray:
@@ -697,12 +712,59 @@ def _center_grid(world: World, cell_m: float):
             float(zc.max()))
 
 
+class GroundVegetation:
+    """Height (H,W) m and extinction (H,W) 1/m of the ground-vegetation layer on a north-up canvas."""
+
+    def __init__(self, canvas: MapCanvas, height_m: np.ndarray, extinction_per_m: np.ndarray) -> None:
+        if height_m.shape != canvas.shape or extinction_per_m.shape != canvas.shape:
+            raise ValueError(f"vegetation rasters {height_m.shape}, {extinction_per_m.shape} != canvas {canvas.shape}")
+        if np.any((height_m > 0) & ~(extinction_per_m > 0)):
+            raise ValueError("a vegetation layer with height > 0 needs an extinction coefficient > 0")
+        self.canvas = canvas
+        self.height_m = np.asarray(height_m, dtype=np.float64)
+        self.extinction_per_m = np.asarray(extinction_per_m, dtype=np.float64)
+
+    @staticmethod
+    def of_world(world: World) -> GroundVegetation:
+        """The layer from the world's land cover at its height-grid resolution (GROUND_VEGETATION_H_K)."""
+        from sim.world.landcover import landcover_raster
+
+        cls = landcover_raster(world, world.canvas)
+        h = np.zeros(cls.shape)
+        k = np.zeros(cls.shape)
+        for cover, (h_m, k_per_m) in GROUND_VEGETATION_H_K.items():
+            h[cls == cover], k[cls == cover] = h_m, k_per_m
+        return GroundVegetation(world.canvas, h, k)
+
+    def at(self, xy_map_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(height m, extinction 1/m) at (N,2) map points (nearest cell; 0 outside the canvas)."""
+        cr = np.rint(self.canvas.map_to_px(xy_map_m)).astype(np.intp)
+        h, w = self.canvas.shape
+        inside = (cr[:, 0] >= 0) & (cr[:, 0] < w) & (cr[:, 1] >= 0) & (cr[:, 1] < h)
+        c, r = np.clip(cr[:, 0], 0, w - 1), np.clip(cr[:, 1], 0, h - 1)
+        return np.where(inside, self.height_m[r, c], 0.0), np.where(inside, self.extinction_per_m[r, c], 1.0)
+
+    def apply(
+        self, range_m: np.ndarray, origins: np.ndarray, d_map: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
+        """Ranges (N,) of terrain returns along rays from `origins` (N,3) in directions `d_map` (N,3, unit, map
+        frame) -> the ranges with the vegetation layer in front of the ground (see GROUND_VEGETATION_H_K)."""
+        ground = origins + range_m[:, None] * d_map
+        h, k = self.at(ground[:, :2])
+        descend = np.maximum(-d_map[:, 2], 1e-3)  # sine of the angle below the horizon (flat-ground layer)
+        in_layer_m = np.minimum(h / descend, range_m)  # path length from the layer's top down to the ground
+        depth_m = rng.standard_exponential(len(range_m)) / np.where(h > 0, k, 1.0)
+        leaf = (h > 0) & (depth_m < in_layer_m)
+        return np.where(leaf, range_m - in_layer_m + depth_m, range_m)
+
+
 class LidarSensor:
     """A rolling spinning LiDAR over a World (see the module docstring for geometry, noise and foliage).
 
     world: the terrain and objects to cast against; cfg: beams, columns, rate, ranges, noise, dropout;
     T_base_lidar: (4,4) pose of the LiDAR frame in the vehicle base frame (calibration, reported in `.model`).
     crown_extinction_per_m / bush_extinction_per_m: Beer-Lambert k of tree crowns and bushes (0 = solid).
+    vegetation: the ground-vegetation layer used when cfg.ground_vegetation (None: from the world's land cover).
     """
 
     def __init__(
@@ -712,6 +774,7 @@ class LidarSensor:
         T_base_lidar: np.ndarray,
         crown_extinction_per_m: float = DEFAULT_CROWN_EXTINCTION_PER_M,
         bush_extinction_per_m: float = DEFAULT_BUSH_EXTINCTION_PER_M,
+        vegetation: GroundVegetation | None = None,
     ) -> None:
         T = np.asarray(T_base_lidar, dtype=np.float64)
         if T.shape != (4, 4):
@@ -759,6 +822,9 @@ class LidarSensor:
             f8(o.crown_radius_m), f8(o.crown_half_height_m), ext,
         )
         log.debug("LidarSensor: %d objects in a %dx%d object grid", len(o), gnx, gny)
+        self.vegetation = None
+        if cfg.ground_vegetation:
+            self.vegetation = vegetation if vegetation is not None else GroundVegetation.of_world(world)
 
     @property
     def model(self) -> LidarModel:
@@ -820,6 +886,13 @@ class LidarSensor:
         foliage_seed = int(rng.integers(0, 2**63))
         true_range, kind, _ = self.cast(T_map_lidar_cols, foliage_seed)
         r_flat, k_flat = true_range.reshape(-1), kind.reshape(-1)
+        if self.vegetation is not None:
+            ray = np.nonzero((k_flat == HIT_TERRAIN) & np.isfinite(r_flat))[0]
+            col = ray // self.cfg.beams
+            T = np.asarray(T_map_lidar_cols, dtype=np.float64)
+            d_map = np.einsum("nij,nj->ni", T[col, :3, :3], self._dirs_flat[ray])
+            r_flat = r_flat.copy()
+            r_flat[ray] = self.vegetation.apply(r_flat[ray], T[col, :3, 3], d_map, rng)
         n = _count_returns(r_flat, k_flat, float(self.cfg.min_range_m))  # nearer: blind zone, no return
         noise = rng.standard_normal(n) * self.cfg.range_noise_std_m
         lost = ~dropout_mask(n, self.cfg.dropout, rng)
