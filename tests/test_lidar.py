@@ -371,7 +371,8 @@ def test_ground_vegetation_of_a_generated_world_follows_its_land_cover():
 
     world = generate_world(load_scenario("smoke"))
     veg = GroundVegetation.of_world(world)
-    cls = landcover_raster(world, world.canvas)
+    cls = landcover_raster(world, veg.canvas)
     for cover, (h_m, k_per_m) in GROUND_VEGETATION_H_K.items():
-        assert np.all(veg.height_m[cls == cover] == h_m) and np.all(veg.extinction_per_m[cls == cover] == k_per_m)
+        assert np.all(veg.height_m[cls == cover] == np.float32(h_m))
+        assert np.all(veg.extinction_per_m[cls == cover] == np.float32(k_per_m))
     assert np.all(veg.height_m[cls == LandCover.TRAIL] == 0.0)

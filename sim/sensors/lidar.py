@@ -721,20 +721,25 @@ class GroundVegetation:
         if np.any((height_m > 0) & ~(extinction_per_m > 0)):
             raise ValueError("a vegetation layer with height > 0 needs an extinction coefficient > 0")
         self.canvas = canvas
-        self.height_m = np.asarray(height_m, dtype=np.float64)
-        self.extinction_per_m = np.asarray(extinction_per_m, dtype=np.float64)
+        self.height_m = np.asarray(height_m, dtype=np.float32)
+        self.extinction_per_m = np.asarray(extinction_per_m, dtype=np.float32)
 
     @staticmethod
-    def of_world(world: World) -> GroundVegetation:
-        """The layer from the world's land cover at its height-grid resolution (GROUND_VEGETATION_H_K)."""
+    def of_world(world: World, m_per_px: float = 1.0) -> GroundVegetation:
+        """The layer from the world's land cover (GROUND_VEGETATION_H_K) on a `m_per_px` grid over the world
+        (1 m: 8 bytes per m^2, 0.2 GB for paper_10km's world; the layer is a statistical one, its cells need
+        not resolve the trail edges)."""
         from sim.world.landcover import landcover_raster
 
-        cls = landcover_raster(world, world.canvas)
-        h = np.zeros(cls.shape)
-        k = np.zeros(cls.shape)
+        wc = world.canvas
+        canvas = MapCanvas(wc.x_min_m, wc.y_max_m, m_per_px, max(1, round(wc.width_px * wc.m_per_px / m_per_px)),
+                           max(1, round(wc.height_px * wc.m_per_px / m_per_px)))
+        cls = landcover_raster(world, canvas)
+        h = np.zeros(cls.shape, np.float32)
+        k = np.zeros(cls.shape, np.float32)
         for cover, (h_m, k_per_m) in GROUND_VEGETATION_H_K.items():
             h[cls == cover], k[cls == cover] = h_m, k_per_m
-        return GroundVegetation(world.canvas, h, k)
+        return GroundVegetation(canvas, h, k)
 
     def at(self, xy_map_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(height m, extinction 1/m) at (N,2) map points (nearest cell; 0 outside the canvas)."""
@@ -742,7 +747,8 @@ class GroundVegetation:
         h, w = self.canvas.shape
         inside = (cr[:, 0] >= 0) & (cr[:, 0] < w) & (cr[:, 1] >= 0) & (cr[:, 1] < h)
         c, r = np.clip(cr[:, 0], 0, w - 1), np.clip(cr[:, 1], 0, h - 1)
-        return np.where(inside, self.height_m[r, c], 0.0), np.where(inside, self.extinction_per_m[r, c], 1.0)
+        h_m = np.where(inside, self.height_m[r, c], 0.0).astype(np.float64)
+        return h_m, np.where(inside, self.extinction_per_m[r, c], 1.0).astype(np.float64)
 
     def apply(
         self, range_m: np.ndarray, origins: np.ndarray, d_map: np.ndarray, rng: np.random.Generator
