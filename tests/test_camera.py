@@ -130,3 +130,28 @@ def test_night_rgb_dark_ir_not():
     front = means[(TimeOfDay.NIGHT, "rgb_front")]
     h = front.shape[0]
     assert front[h // 2 :].mean() > 8.0 > front[: h // 8].mean()
+
+
+def test_day_sky_is_the_elevation_gradient(day_scene):
+    """Pixels where no surface was drawn show the sky: the horizon colour at the horizon, the top colour
+    straight up, in between sqrt(elevation) (within a few grey levels of the per-pixel formula)."""
+    scene = day_scene
+    data = mujoco.MjData(scene.model)
+    _place_ugv(scene, data, scene.world.route_xy_map_m[30], 0.3)
+    rig = CameraRig(scene, scene.world.scenario.sensors.camera, names=("rgb_front",))
+    img = rig.render_one(data, "rgb_front").astype(np.float64)
+    rd = rig.sync(data)
+    cm = rig.models[0]
+    T_map_cam = _T_map_base(rd, scene.model) @ cm.T_base_cam
+    h, w = img.shape[:2]
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    d = np.stack([(u - cm.K[0, 2]) / cm.K[0, 0], (v - cm.K[1, 2]) / cm.K[1, 1], np.ones(u.shape)], axis=-1)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    elev = d @ T_map_cam[:3, :3][2]  # z component in the map frame of each pixel's ray
+    t = np.sqrt(np.clip(elev, 0.0, 1.0))[..., None]
+    hor, top = np.asarray(scene.sky_horizon_rgb) * 255.0, np.asarray(scene.sky_top_rgb) * 255.0
+    expected = hor + t * (top - hor)
+    sky = elev > 0.05  # well above the horizon: no terrain drawn there in this gentle world
+    assert sky.mean() > 0.05
+    err = np.abs(img[sky] - expected[sky])
+    assert np.percentile(err, 99) <= 3.0 and err.max() <= 8.0

@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import threading
 
+import cv2
 import mujoco
 import numpy as np
 
@@ -26,6 +27,7 @@ from simimap.types import CameraImage, CameraModel, Modality
 
 log = logging.getLogger(__name__)
 
+SKY_STEP_PX = 8  # the day sky's gradient is evaluated on this pixel grid and resized
 IR_FOG_GREY = (0.08, 0.08, 0.08)  # distant ground in the IR image fades to this (cold atmosphere / sky)
 
 
@@ -144,30 +146,43 @@ class CameraRig:
             scn.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
         px = v.render()
         if cm.modality is Modality.IR:
-            grey = px.mean(axis=2).astype(np.uint8)
-            px = np.repeat(grey[..., None], 3, axis=2)
+            # the thermal materials are grey: one grey level in all three channels (OpenCV's conversions take
+            # 0.5 ms where numpy's mean over the channel axis took 5 ms)
+            px = cv2.cvtColor(cv2.cvtColor(px, cv2.COLOR_RGB2GRAY), cv2.COLOR_GRAY2RGB)
         elif self.scene.time_of_day is TimeOfDay.DAY:
             self._paint_sky(px, data.cam_xmat[cid].reshape(3, 3))
         return px
 
     def _paint_sky(self, px: np.ndarray, R_map_mjcam: np.ndarray) -> None:
-        """Fill the background pixels of a day RGB image (in place) with the sky gradient."""
-        bg = ~px.any(axis=2)
+        """Fill the background pixels of a day RGB image (in place) with the sky gradient.
+
+        The gradient is smooth: it is evaluated every SKY_STEP_PX pixels and resized (12 ms -> 1 ms per image;
+        within a few grey levels of the per-pixel gradient, at the horizon)."""
+        bg = cv2.inRange(px, (0, 0, 0), (0, 0, 0))  # 255 where nothing was drawn
         if not bg.any():
             return
-        rays = self._rays_cv()[bg]  # (N,3) unit rays in OpenCV camera axes
+        rays = self._rays_cv()  # (h,w,3) unit rays of every SKY_STEP_PX-th pixel in OpenCV camera axes
         up_cv = (R_map_mjcam @ R_MJCAM_CV)[2]  # map z axis expressed in the camera's OpenCV axes
-        t = np.sqrt(np.clip(rays @ up_cv, 0.0, 1.0))[:, None]
+        t = np.sqrt(np.clip(rays @ up_cv, 0.0, 1.0))[..., None]
         top = np.asarray(self.scene.sky_top_rgb) * 255.0
         hor = np.asarray(self.scene.sky_horizon_rgb) * 255.0
-        px[bg] = (hor + t * (top - hor)).astype(np.uint8)
+        coarse = (hor + t * (top - hor)).astype(np.float32)
+        h, w = px.shape[:2]
+        sky = cv2.resize(coarse, (w, h), interpolation=cv2.INTER_LINEAR)
+        np.copyto(px, np.clip(sky, 0, 255).astype(np.uint8), where=bg[..., None] > 0)
 
     def _rays_cv(self) -> np.ndarray:
-        """(H,W,3) unit viewing rays of the pixels in OpenCV camera axes (cached)."""
+        """(h,w,3) unit viewing rays in OpenCV camera axes of the pixel grid every SKY_STEP_PX pixels, laid out
+        so that cv2.resize to (W,H) puts each sample at its pixel (cached)."""
         if getattr(self, "_rays", None) is None:
             K = self.models[0].K
-            u, v = np.meshgrid(np.arange(self.cfg.width_px), np.arange(self.cfg.height_px))
-            d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(u.shape)], axis=-1)
+            W, H = self.cfg.width_px, self.cfg.height_px
+            w, h = max(2, W // SKY_STEP_PX), max(2, H // SKY_STEP_PX)
+            # cv2.resize maps output pixel x to input (x + 0.5) * w / W - 0.5: sample there
+            u = (np.arange(w) + 0.5) * W / w - 0.5
+            v = (np.arange(h) + 0.5) * H / h - 0.5
+            uu, vv = np.meshgrid(u, v)
+            d = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones(uu.shape)], axis=-1)
             self._rays = d / np.linalg.norm(d, axis=-1, keepdims=True)
         return self._rays
 
