@@ -166,10 +166,9 @@ class CameraRig:
         t = np.sqrt(np.clip(rays @ up_cv, 0.0, 1.0))[..., None]
         top = np.asarray(self.scene.sky_top_rgb) * 255.0
         hor = np.asarray(self.scene.sky_horizon_rgb) * 255.0
-        coarse = (hor + t * (top - hor)).astype(np.float32)
+        coarse = np.clip(hor + t * (top - hor) + 0.5, 0.0, 255.0).astype(np.uint8)
         h, w = px.shape[:2]
-        sky = cv2.resize(coarse, (w, h), interpolation=cv2.INTER_LINEAR)
-        np.copyto(px, np.clip(sky, 0, 255).astype(np.uint8), where=bg[..., None] > 0)
+        cv2.copyTo(cv2.resize(coarse, (w, h), interpolation=cv2.INTER_LINEAR), bg, px)  # in place, where bg
 
     def _rays_cv(self) -> np.ndarray:
         """(h,w,3) unit viewing rays in OpenCV camera axes of the pixel grid every SKY_STEP_PX pixels, laid out
