@@ -256,7 +256,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         out_dir=out,
         save_bev_dir=Path(args.save_bev) if args.save_bev else None,
         cache_dir=Path(args.cache_dir) if args.cache_dir else None,
-        progress=sys.stderr.isatty(),
+        progress=True,
     )
     print(summary)
     return 0
@@ -268,7 +268,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     out = _prepare_out(Path(args.out), args.force)
     summary = run_replay(
         Path(args.log), methods=_methods(args.method), out_dir=out,
-        cache_dir=Path(args.cache_dir) if args.cache_dir else DEFAULT_CACHE, progress=sys.stderr.isatty(),
+        cache_dir=Path(args.cache_dir) if args.cache_dir else DEFAULT_CACHE, progress=True,
     )
     print(summary)
     return 0

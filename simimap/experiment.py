@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import sys
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -153,6 +154,32 @@ def summary_table(results: Sequence[MethodResult], header: str = "") -> str:
     return "\n".join(lines)
 
 
+PROGRESS_EVERY_S = 60.0
+
+
+class _ProgressLines:
+    """Progress for a non-terminal stderr: `localize: 815/2037 frames (40 %), 6.1 min, ~9.2 min left`."""
+
+    def __init__(self, total: int | None) -> None:
+        self.total, self.n = total, 0
+        self.t0 = self.last = time.perf_counter()
+
+    def tick(self) -> None:
+        self.n += 1
+        now = time.perf_counter()
+        if now - self.last < PROGRESS_EVERY_S:
+            return
+        self.last = now
+        el = (now - self.t0) / 60.0
+        if self.total:
+            left = el * (self.total - self.n) / self.n
+            pct = 100 * self.n / self.total
+            msg = f"{self.n}/{self.total} frames ({pct:.0f} %), {el:.1f} min, ~{left:.1f} min left"
+        else:
+            msg = f"{self.n} frames, {el:.1f} min"
+        print(f"localize: {msg}", file=sys.stderr, flush=True)
+
+
 def localize(
     frames: Iterable[Frame],
     rig: SensorRig,
@@ -165,12 +192,18 @@ def localize(
     progress: bool = False,
     on_frame=None,
 ) -> Localizer:
-    """Run every method over the stream; returns the Localizer (its .record holds everything)."""
+    """Run every method over the stream; returns the Localizer (its .record holds everything).
+
+    progress: a bar on a terminal; when stderr is not one (a log file, CI), a line every PROGRESS_EVERY_S."""
     from tqdm import tqdm
 
     loc = Localizer(rig, prior, methods, cfg, init_pose_map, t0_s)
     t0 = time.perf_counter()
-    for frame in tqdm(frames, total=progress_total, disable=not progress, unit="frame", desc="localize"):
+    bar = progress and sys.stderr.isatty()
+    lines = _ProgressLines(progress_total) if progress and not bar else None
+    for frame in tqdm(frames, total=progress_total, disable=not bar, unit="frame", desc="localize"):
+        if lines is not None:
+            lines.tick()
         estimates = loc.step(frame)
         if loc.record.frames % 100 == 0:
             log.info("frame %d, t=%.1f s, %.2f s wall per frame so far", loc.record.frames, frame.t_s,

@@ -127,3 +127,18 @@ def test_bad_sweep_suite_is_a_one_line_error(tmp_path):
     bad.write_text('name = "x"\n[[runs]]\nlabel = "a"\nmethd = "all"\n')
     msg = _one_line_error(simimap("sweep", str(bad), "--out", str(tmp_path / "o")))
     assert "suite.toml" in msg and "methd" in msg
+
+
+def test_progress_lines_for_a_log_file(monkeypatch, capsys):
+    """Without a terminal, long runs print a progress line (count, share, time left) every PROGRESS_EVERY_S."""
+    from simimap import experiment
+
+    monkeypatch.setattr(experiment, "PROGRESS_EVERY_S", 0.0)
+    p = experiment._ProgressLines(total=4)
+    for _ in range(2):
+        p.tick()
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 2 and err[-1].startswith("localize: 2/4 frames (50 %)") and "min left" in err[-1]
+    monkeypatch.setattr(experiment, "PROGRESS_EVERY_S", 3600.0)
+    p.tick()
+    assert capsys.readouterr().err == ""
