@@ -3,10 +3,10 @@ simulator's ground truth appearance.
 
 Simulates a scene with cameras (the default: 128x1024 LiDAR, 3 RGB + 3 IR cameras of 640x400), then feeds the
 frames to BevBuilder with the true poses. Reported: ms per frame (wall and process CPU, mean and p95, after
-the
-first frame which loads numba's cache), observed fraction of the 500x500 image, and the oracle measure used in
-tests/test_bev.py (Pearson correlation of luminance between BEV pixels and sim.world.appearance.render_ground
-over observed pixels away from objects), at the true alignment and with a 1 m shift as a control.
+the first frame which loads numba's cache), observed fraction of the 500x500 image, and the oracle measure the
+tests use (sim.world.appearance.bev_ground_correlation: Pearson correlation of luminance between BEV pixels and
+the drive-time ground render over observed pixels away from objects),
+at the true alignment and with a 1 m shift as a control.
 
     python benchmarks/bench_bev.py                    # default scene, 60 frames
     python benchmarks/bench_bev.py --frames 200 --night
@@ -30,35 +30,10 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from sim.world.appearance import bev_ground_correlation, render_ground  # noqa: E402
 from simimap.bev import BevBuilder, BevConfig, save_bev_png  # noqa: E402
 from simimap.geo import MapCanvas  # noqa: E402
 from simimap.types import Health, Modality, OdometryOutput, Pose2  # noqa: E402
-
-
-def ground_correlation(bev, world, season, time_of_day, modality, shift_m=(0.0, 0.0)) -> tuple[float, int]:
-    """Luminance Pearson r between BEV and the drive-time ground render over observed non-object pixels."""
-    from scipy.spatial import cKDTree
-
-    from sim.world.appearance import render_ground
-
-    rows, cols = np.nonzero(bev.observed)
-    h, w = bev.observed.shape
-    left = ((w - 1) / 2 - cols) * bev.m_per_px
-    fwd = ((h - 1) / 2 - rows) * bev.m_per_px
-    c, s = np.cos(bev.center_odom.yaw_rad), np.sin(bev.center_odom.yaw_rad)
-    xy = np.stack([bev.center_odom.x_m + c * fwd - s * left, bev.center_odom.y_m + s * fwd + c * left], -1)
-    xy = xy + np.asarray(shift_m)
-    obj = world.objects
-    if len(obj):
-        d, k = cKDTree(obj.xy_map_m).query(xy)
-        keep = d > obj.crown_radius_m[k] + 0.6
-        xy, rows, cols = xy[keep], rows[keep], cols[keep]
-    canvas = MapCanvas.around(np.array([bev.center_odom.x_m, bev.center_odom.y_m]), 760, bev.m_per_px)
-    ground = render_ground(world, canvas, season, time_of_day, modality)
-    cr = np.round(canvas.map_to_px(xy)).astype(int)
-    g = ground[np.clip(cr[:, 1], 0, canvas.height_px - 1), np.clip(cr[:, 0], 0, canvas.width_px - 1)]
-    a = bev.pixels[rows, cols].astype(float).mean(axis=1)
-    return float(np.corrcoef(a, g.astype(float).mean(axis=1))[0, 1]), len(a)
 
 
 def main() -> None:
@@ -92,8 +67,8 @@ def main() -> None:
         bev = builder.update(f, odom)
         wall.append(1e3 * (time.perf_counter() - t0))
         cpu.append(1e3 * (time.process_time() - c0))
-    r0, n = ground_correlation(bev, sim.world, sc.drive.season, sc.drive.time_of_day, modality)
-    r1, _ = ground_correlation(bev, sim.world, sc.drive.season, sc.drive.time_of_day, modality, (1.0, 0.0))
+    r0, n = bev_ground_correlation(bev, sim.world, sc.drive.season, sc.drive.time_of_day, modality)
+    r1, _ = bev_ground_correlation(bev, sim.world, sc.drive.season, sc.drive.time_of_day, modality, (1.0, 0.0))
     pts = np.mean([len(f.scan.points_lidar_m) for f in frames if f.scan is not None])
     print("scene | modality | frames | points/frame | window | wall_ms_mean | wall_ms_p95 | cpu_ms_mean | "
           "cpu_ms_p95 | observed | r_ground | r_ground_1m_shift | n_px")
@@ -102,7 +77,6 @@ def main() -> None:
           f"{np.percentile(wall[1:], 95):.1f} | {np.mean(cpu[1:]):.1f} | {np.percentile(cpu[1:], 95):.1f} | "
           f"{bev.observed.mean():.3f} | {r0:.3f} | {r1:.3f} | {n}")
     if args.save_dir:
-        from sim.world.appearance import render_ground
 
         tag = f"{sc.name}_{sc.drive.season.value}_{'ir' if args.night else 'rgb'}"
         save_bev_png(bev, args.save_dir / f"bev_{tag}.png")

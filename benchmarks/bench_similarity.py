@@ -281,7 +281,7 @@ def real_bev_conditions(scene: str, n_frames: int, every: int, bev_cfg, extracto
     BEV, over its observed pixels."""
     from sim.simulation import Simulation
     from simimap.bev import BevBuilder, BevConfig
-    from simimap.similarity.bev_similarity import BevSimilarity, bev_px_to_odom
+    from simimap.similarity.bev_similarity import BevSimilarity
     from simimap.types import Health, OdometryOutput, pose2_from_matrix
 
     out: dict = {}
@@ -308,7 +308,7 @@ def real_bev_conditions(scene: str, n_frames: int, every: int, bev_cfg, extracto
             if k >= score_from and (k - score_from) % every == 0:
                 h, w = bev.observed.shape
                 cr = np.stack(np.meshgrid(np.arange(w), np.arange(h)), axis=-1).astype(np.float64)
-                xy = bev_px_to_odom(cr, bev.center_odom, bev.m_per_px, (h, w))  # odom = map here
+                xy = bev.px_to_odom(cr)  # odom = map here
                 canvas = MapCanvas.around(np.array([p.x_m, p.y_m]), 760, bev.m_per_px)
                 tm = trail_mask(world, canvas)
                 ij = np.rint(canvas.map_to_px(xy)).astype(int)

@@ -247,9 +247,33 @@ class BevImage:
 
     def odom_to_px(self, xy_odom_m: np.ndarray) -> np.ndarray:
         """(...,2) odometry-frame points -> (...,2) float [col, row] in this image."""
-        h, w = self.observed.shape
-        d = np.asarray(xy_odom_m, dtype=np.float64) - np.array([self.center_odom.x_m, self.center_odom.y_m])
-        c, s = np.cos(self.center_odom.yaw_rad), np.sin(self.center_odom.yaw_rad)
-        fwd = c * d[..., 0] + s * d[..., 1]
-        left = -s * d[..., 0] + c * d[..., 1]
-        return np.stack([(w - 1) / 2 - left / self.m_per_px, (h - 1) / 2 - fwd / self.m_per_px], axis=-1)
+        return bev_odom_to_px(xy_odom_m, self.center_odom, self.m_per_px, self.observed.shape)
+
+    def px_to_odom(self, colrow_px: np.ndarray) -> np.ndarray:
+        """(...,2) float [col, row] in this image -> (...,2) odometry-frame points (inverse of odom_to_px)."""
+        return bev_px_to_odom(colrow_px, self.center_odom, self.m_per_px, self.observed.shape)
+
+
+def bev_odom_to_px(
+    xy_odom_m: np.ndarray, center_odom: Pose2, m_per_px: float, shape_hw: tuple[int, int]
+) -> np.ndarray:
+    """(...,2) odometry-frame points -> (...,2) float [col, row] of a BEV image of `shape_hw` centred on
+    `center_odom` (the BevImage convention)."""
+    h, w = shape_hw
+    d = np.asarray(xy_odom_m, dtype=np.float64) - np.array([center_odom.x_m, center_odom.y_m])
+    c, s = np.cos(center_odom.yaw_rad), np.sin(center_odom.yaw_rad)
+    fwd = c * d[..., 0] + s * d[..., 1]
+    left = -s * d[..., 0] + c * d[..., 1]
+    return np.stack([(w - 1) / 2 - left / m_per_px, (h - 1) / 2 - fwd / m_per_px], axis=-1)
+
+
+def bev_px_to_odom(
+    colrow_px: np.ndarray, center_odom: Pose2, m_per_px: float, shape_hw: tuple[int, int]
+) -> np.ndarray:
+    """Inverse of `bev_odom_to_px`: (...,2) [col, row] -> (...,2) odometry-frame metres."""
+    h, w = shape_hw
+    cr = np.asarray(colrow_px, dtype=np.float64)
+    left = ((w - 1) / 2 - cr[..., 0]) * m_per_px
+    fwd = ((h - 1) / 2 - cr[..., 1]) * m_per_px
+    c, s = np.cos(center_odom.yaw_rad), np.sin(center_odom.yaw_rad)
+    return np.stack([center_odom.x_m + c * fwd - s * left, center_odom.y_m + s * fwd + c * left], axis=-1)

@@ -11,7 +11,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-from scipy.spatial import cKDTree
 
 from simimap.bev import BevBuilder, BevConfig, colorize_points, save_bev_png
 from simimap.types import (
@@ -180,15 +179,6 @@ def odom_at(T: np.ndarray, t_s: float) -> OdometryOutput:
     )
 
 
-def bev_px_to_odom(bev, colrow: np.ndarray) -> np.ndarray:
-    """Inverse of BevImage.odom_to_px: (...,2) [col,row] -> (...,2) odometry xy."""
-    h, w = bev.observed.shape
-    left = ((w - 1) / 2 - colrow[..., 0]) * bev.m_per_px
-    fwd = ((h - 1) / 2 - colrow[..., 1]) * bev.m_per_px
-    c, s = np.cos(bev.center_odom.yaw_rad), np.sin(bev.center_odom.yaw_rad)
-    return np.stack([bev.center_odom.x_m + c * fwd - s * left, bev.center_odom.y_m + s * fwd + c * left], -1)
-
-
 @pytest.fixture(scope="module")
 def rig() -> SensorRig:
     return make_rig()
@@ -226,7 +216,7 @@ def test_ground_colours_and_mask(rig: SensorRig) -> None:
     obs = bev.observed
     assert 0.02 < obs.mean() < 0.9
     rows, cols = np.nonzero(obs)
-    xy = bev_px_to_odom(bev, np.stack([cols, rows], -1).astype(float))
+    xy = bev.px_to_odom(np.stack([cols, rows], -1))
     truth = texture(xy[:, 0], xy[:, 1]).astype(int)
     diff = np.abs(bev.pixels[rows, cols].astype(int) - truth).max(axis=1)
     # Within 15 m and away from the checker's edges (a pixel shows a point up to 0.14 m from its centre) the
@@ -327,7 +317,7 @@ def test_accumulation_keeps_colours_consistent(rig: SensorRig) -> None:
     last = bevs[-1]
     assert last.observed.sum() > 1.3 * bevs[0].observed.sum()
     rows, cols = np.nonzero(last.observed)
-    xy = bev_px_to_odom(last, np.stack([cols, rows], -1).astype(float))
+    xy = last.px_to_odom(np.stack([cols, rows], -1))
     diff = np.abs(last.pixels[rows, cols].astype(int) - texture(xy[:, 0], xy[:, 1]).astype(int)).max(axis=1)
     edge = np.minimum(np.abs(xy / 2 - np.round(xy / 2)).min(axis=1) * 2, 1.0)
     P = np.array([T[:2, 3] for T in poses])
@@ -365,29 +355,6 @@ def test_save_png(rig: SensorRig, tmp_path) -> None:
 # Oracle against the simulator (slow: builds the smoke scene and renders its cameras)
 
 
-def _ground_agreement(bev, world, season, time_of_day, modality, shift_m=(0.0, 0.0)):
-    """Pearson correlation of luminance between BEV pixels and the drive-time ground appearance
-    (sim.world.appearance.render_ground) at the same map points, over observed pixels away from objects
-    (the ground render has no canopy, bushes or rocks, the BEV shows their tops by design)."""
-    from sim.world.appearance import render_ground
-    from simimap.geo import MapCanvas
-
-    h, w = bev.observed.shape
-    rows, cols = np.nonzero(bev.observed)
-    xy = bev_px_to_odom(bev, np.stack([cols, rows], -1).astype(float)) + np.asarray(shift_m)
-    obj = world.objects
-    if len(obj):
-        d, k = cKDTree(obj.xy_map_m).query(xy)
-        keep = d > obj.crown_radius_m[k] + 0.6
-        xy, rows, cols = xy[keep], rows[keep], cols[keep]
-    canvas = MapCanvas.around(np.array([bev.center_odom.x_m, bev.center_odom.y_m]), 760, bev.m_per_px)
-    ground = render_ground(world, canvas, season, time_of_day, modality)
-    cr = np.round(canvas.map_to_px(xy)).astype(int)
-    g = ground[np.clip(cr[:, 1], 0, canvas.height_px - 1), np.clip(cr[:, 0], 0, canvas.width_px - 1)]
-    a = bev.pixels[rows, cols].astype(float).mean(axis=1)
-    return float(np.corrcoef(a, g.astype(float).mean(axis=1))[0, 1]), len(a)
-
-
 @pytest.fixture(scope="module")
 def smoke_drive():
     import os
@@ -406,16 +373,18 @@ def test_oracle_true_poses_match_ground_appearance(smoke_drive) -> None:
     """With the simulator's true poses, BEV colours correlate with the drive-time ground texture (luminance
     Pearson r > 0.5 over observed ground pixels; the camera adds sun shading, so colours are not equal), and
     the correlation peaks at the true alignment: shifting the comparison by 1 m lowers it."""
+    from sim.world.appearance import bev_ground_correlation
+
     sim, frames = smoke_drive
     b = BevBuilder(sim.rig, BevConfig())
     for f in frames:
         bev = b.update(f, odom_at(f.truth.T_map_base, f.t_s))
     sc = sim.scenario
-    r0, n = _ground_agreement(bev, sim.world, sc.drive.season, sc.drive.time_of_day, Modality.RGB)
+    r0, n = bev_ground_correlation(bev, sim.world, sc.drive.season, sc.drive.time_of_day, Modality.RGB)
     assert n > 5000
     assert r0 > 0.5, r0
     for shift in ((1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)):
-        r, _ = _ground_agreement(bev, sim.world, sc.drive.season, sc.drive.time_of_day, Modality.RGB, shift)
+        r, _ = bev_ground_correlation(bev, sim.world, sc.drive.season, sc.drive.time_of_day, Modality.RGB, shift)
         assert r < r0 - 0.05, (shift, r, r0)
 
 
@@ -423,6 +392,7 @@ def test_oracle_true_poses_match_ground_appearance(smoke_drive) -> None:
 def test_odometry_poses_keep_the_image_consistent(smoke_drive) -> None:
     """With the LIO's poses, the accumulated BEV agrees with the one built from true poses (the odometry
     drifts little over the window) and with the ground appearance."""
+    from sim.world.appearance import bev_ground_correlation
     from simimap.odometry import LidarInertialOdometry
 
     sim, frames = smoke_drive
@@ -449,8 +419,8 @@ def test_odometry_poses_keep_the_image_consistent(smoke_drive) -> None:
     # over
     # the window counts (not the odometry's absolute drift since the start)
     bev_o = dataclasses.replace(bev_o, center_odom=pose2_from_matrix(frames[-1].truth.T_map_base))
-    r, _ = _ground_agreement(bev_o, sim.world, sc.drive.season, sc.drive.time_of_day, Modality.RGB)
-    r_t, _ = _ground_agreement(bev_t, sim.world, sc.drive.season, sc.drive.time_of_day, Modality.RGB)
+    r, _ = bev_ground_correlation(bev_o, sim.world, sc.drive.season, sc.drive.time_of_day, Modality.RGB)
+    r_t, _ = bev_ground_correlation(bev_t, sim.world, sc.drive.season, sc.drive.time_of_day, Modality.RGB)
     print(f"overlap {both.sum() / bev_t.observed.sum():.2f} median diff {np.median(diff)} r_odo {r:.3f} "
           f"r_true {r_t:.3f}")
     assert np.median(diff) < 10

@@ -214,7 +214,7 @@ def _synthetic_bev(rng, palette="summer", size=128):
     observed = np.ones(mask.shape, bool)
     observed[:10, :] = False  # a never-observed strip (LiDAR shadow)
     bev = BevImage(0.0, img, observed, Pose2(0.0, 0.0, 0.0), 0.2)
-    from simimap.similarity.bev_similarity import bev_px_to_odom
+    from simimap.types import bev_px_to_odom
 
     behind = centre[centre[:, 1] > size / 2]  # the driven part: rows below the centre are behind the vehicle
     traj = bev_px_to_odom(behind[::-1], bev.center_odom, bev.m_per_px, mask.shape)
@@ -222,7 +222,7 @@ def _synthetic_bev(rng, palette="summer", size=128):
 
 
 def test_bev_px_odom_roundtrip():
-    from simimap.similarity.bev_similarity import bev_px_to_odom
+    from simimap.types import bev_px_to_odom
 
     bev = BevImage(0.0, np.zeros((50, 60, 3), np.uint8), np.ones((50, 60), bool), Pose2(3.0, -2.0, 0.7), 0.2)
     cr = np.array([[0.0, 0.0], [12.5, 40.0], [59.0, 49.0]])

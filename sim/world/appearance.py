@@ -23,7 +23,7 @@ from sim.world.landcover import TrailField, cover_layers, tiled, trail_field
 from sim.world.model import LandCover, ObjectKind, World
 from sim.world.terrain import Fbm, _hash_unit, coarse_grid, noise_seed
 from simimap.geo import MapCanvas
-from simimap.types import Modality
+from simimap.types import BevImage, Modality
 
 log = logging.getLogger(__name__)
 
@@ -271,3 +271,32 @@ def object_colors(
     crown = crown * (0.85 + 0.3 * u)[:, None]
     trunk = np.array([[80, 62, 46]], np.float32) * (0.85 + 0.3 * u)[:, None]
     return np.clip(crown, 0, 255).astype(np.uint8), np.clip(trunk, 0, 255).astype(np.uint8)
+
+
+def bev_ground_correlation(
+    bev: BevImage,
+    world: World,
+    season: Season,
+    time_of_day: TimeOfDay,
+    modality: Modality,
+    shift_m: tuple[float, float] = (0.0, 0.0),
+) -> tuple[float, int]:
+    """Truth oracle for a BEV built with true poses (its odometry frame = the map frame): Pearson correlation
+    of luminance between the BEV's observed pixels and `render_ground` at the same map points (moved by
+    `shift_m`, a control), over pixels away from objects (the ground render has no canopy, bushes or rocks; the
+    BEV shows their tops by design). Returns (r, number of pixels compared)."""
+    from scipy.spatial import cKDTree
+
+    rows, cols = np.nonzero(bev.observed)
+    xy = bev.px_to_odom(np.stack([cols, rows], -1)) + np.asarray(shift_m)
+    obj = world.objects
+    if len(obj):
+        d, k = cKDTree(obj.xy_map_m).query(xy)
+        keep = d > obj.crown_radius_m[k] + 0.6
+        xy, rows, cols = xy[keep], rows[keep], cols[keep]
+    canvas = MapCanvas.around(np.array([bev.center_odom.x_m, bev.center_odom.y_m]), 760, bev.m_per_px)
+    ground = render_ground(world, canvas, season, time_of_day, modality)
+    cr = np.round(canvas.map_to_px(xy)).astype(int)
+    g = ground[np.clip(cr[:, 1], 0, canvas.height_px - 1), np.clip(cr[:, 0], 0, canvas.width_px - 1)]
+    a = bev.pixels[rows, cols].astype(float).mean(axis=1)
+    return float(np.corrcoef(a, g.astype(float).mean(axis=1))[0, 1]), len(a)

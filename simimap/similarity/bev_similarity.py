@@ -27,30 +27,9 @@ from simimap.similarity.prototypes import (
     polyline_pixels,
     sample_features,
 )
-from simimap.types import BevImage, Pose2
+from simimap.types import BevImage, Pose2, bev_odom_to_px
 
 log = logging.getLogger(__name__)
-
-
-def bev_px_to_odom(
-    colrow_px: np.ndarray, center_odom: Pose2, m_per_px: float, shape_hw: tuple[int, int]
-) -> np.ndarray:
-    """Inverse of `BevImage.odom_to_px`: (...,2) [col,row] -> (...,2) odometry-frame metres."""
-    h, w = shape_hw
-    cr = np.asarray(colrow_px, dtype=np.float64)
-    left = ((w - 1) / 2 - cr[..., 0]) * m_per_px
-    fwd = ((h - 1) / 2 - cr[..., 1]) * m_per_px
-    c, s = np.cos(center_odom.yaw_rad), np.sin(center_odom.yaw_rad)
-    return np.stack([center_odom.x_m + c * fwd - s * left, center_odom.y_m + s * fwd + c * left], axis=-1)
-
-
-def _odom_to_px(xy: np.ndarray, center: Pose2, m_per_px: float, shape_hw: tuple[int, int]) -> np.ndarray:
-    h, w = shape_hw
-    d = np.asarray(xy, dtype=np.float64) - np.array([center.x_m, center.y_m])
-    c, s = np.cos(center.yaw_rad), np.sin(center.yaw_rad)
-    fwd = c * d[..., 0] + s * d[..., 1]
-    left = -s * d[..., 0] + c * d[..., 1]
-    return np.stack([(w - 1) / 2 - left / m_per_px, (h - 1) / 2 - fwd / m_per_px], axis=-1)
 
 
 def trajectory_pixels(
@@ -136,8 +115,8 @@ class BevSimilarity:
         """Last similarity image resampled into the current BEV (rigid transform between centre poses)."""
         h, w = bev.observed.shape
         src_new = np.array([[0.0, 0.0], [w - 1.0, 0.0], [0.0, h - 1.0]])
-        xy = bev_px_to_odom(src_new, bev.center_odom, bev.m_per_px, (h, w))
-        dst_old = _odom_to_px(xy, self._last_center, self._last_m_per_px, self._last_shape)
+        xy = bev.px_to_odom(src_new)
+        dst_old = bev_odom_to_px(xy, self._last_center, self._last_m_per_px, self._last_shape)
         # M maps new-image pixels to old-image pixels: dst(x) = src(M x) with WARP_INVERSE_MAP
         M = cv2.getAffineTransform(src_new.astype(np.float32), dst_old.astype(np.float32))
         return cv2.warpAffine(
