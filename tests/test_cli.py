@@ -104,16 +104,6 @@ def test_record_then_replay_matches_the_live_run(tmp_path):
     assert 15 <= len([r for r in a.splitlines() if not r.startswith("#")]) <= 16
 
 
-def test_replay_without_the_simulator_importable():
-    """`simimap replay` must not need MuJoCo: its modules import neither sim nor mujoco."""
-    code = (
-        "import sys; import simimap.experiment, simimap.logio, simimap.cli; "
-        "print(sorted(m for m in ('sim', 'mujoco', 'gymnasium') if m in sys.modules))"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
-    assert out.stdout.strip() == "[]"
-
-
 def test_packaged_sweep_suites_validate():
     from simimap.cli import load_suite
 

@@ -1,7 +1,11 @@
 """The dependency rule of DESIGN.md, checked by parsing imports (not by importing)."""
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -52,13 +56,16 @@ def test_sim_does_not_import_the_application_layer():
             assert not mod.startswith(("simimap.cli", "benchmarks")), f"{path} imports {mod}"
 
 
-def test_import_simimap_is_light():
-    import subprocess
-    import sys
-
-    code = (
-        "import sys, simimap, simimap.types, simimap.geo; "
-        "print(sorted(m for m in ('torch', 'mujoco', 'kiss_icp') if m in sys.modules))"
-    )
+@pytest.mark.parametrize(
+    ("imports", "must_not_load"),
+    [
+        # the core types and geometry stay light
+        ("simimap, simimap.types, simimap.geo", ("torch", "mujoco", "kiss_icp")),
+        # `simimap replay` must not need MuJoCo: its modules import neither sim nor mujoco
+        ("simimap.experiment, simimap.logio, simimap.cli", ("sim", "mujoco", "gymnasium")),
+    ],
+)
+def test_importing_does_not_load(imports: str, must_not_load: tuple[str, ...]) -> None:
+    code = f"import sys, {imports}; print(sorted(m for m in {must_not_load!r} if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.strip() == "[]"
