@@ -109,9 +109,9 @@ class LidarConfig(_Model):
     range_noise_std_m: float = Field(0.03, ge=0.0, le=1.0)  # OS1-128 datasheet precision: 1-3 cm
     dropout: Fraction = 0.02  # fraction of returns lost
     mount_height_m: float = Field(1.9, gt=0.3, le=4.0)  # above the base frame origin
-    # returns from the grass / shrub / herb layer over the ground (Beer-Lambert, sim.sensors.lidar); off by
-    # default until the localization results are re-measured with it (issue 4's realism check)
-    ground_vegetation: bool = False
+    # returns from the grass / shrub / herb layer over the ground (Beer-Lambert per land cover,
+    # sim.sensors.lidar): real off-road ground is rarely bare; false gives the bare heightfield
+    ground_vegetation: bool = True
 
 
 class CameraConfig(_Model):

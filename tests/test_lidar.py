@@ -72,7 +72,8 @@ def to_map(scan, T_cols: np.ndarray, t_cols: np.ndarray) -> np.ndarray:
     return np.einsum("nij,nj->ni", R, scan.points_lidar_m) + p
 
 
-CFG = LidarConfig(beams=32, azimuth_steps=256, dropout=0.0)
+# bare ground (no grass layer): these tests check the heightfield geometry; the layer has tests of its own
+CFG = LidarConfig(beams=32, azimuth_steps=256, dropout=0.0, ground_vegetation=False)
 
 
 def test_terrain_points_lie_on_the_ground_within_noise_while_moving():
@@ -261,7 +262,7 @@ def test_same_seed_same_scan_and_dropout_rate():
 
 def test_range_noise_std_matches_config():
     w = synthetic_world()
-    cfg = LidarConfig(beams=32, azimuth_steps=256, dropout=0.0, range_noise_std_m=0.05)
+    cfg = LidarConfig(beams=32, azimuth_steps=256, dropout=0.0, range_noise_std_m=0.05, ground_vegetation=False)
     s = LidarSensor(w, cfg, np.eye(4))
     T, t = column_poses(w, cfg.azimuth_steps)
     scan = s.scan(T, t, np.random.default_rng(3))
@@ -362,6 +363,32 @@ def test_ground_vegetation_returns_lie_in_the_layer_and_bare_ground_is_unchanged
     np.testing.assert_allclose(shorter[east], 0.0, atol=1e-9)
     with pytest.raises(ValueError, match="extinction"):
         GroundVegetation(w.canvas, h, np.zeros_like(h))
+
+
+def test_fused_ground_vegetation_kernel_matches_the_numpy_reference():
+    """The scan's one-pass vegetation kernel gives the ranges of GroundVegetation.apply on the same casts and the
+    same random draws (foliage seed first, then one exponential per terrain return)."""
+    w = synthetic_world()
+    h = np.zeros(w.canvas.shape)
+    xs, _ = w.canvas.pixel_centers_map_m()
+    h[:, xs < 0] = 0.3
+    veg = GroundVegetation(w.canvas, h, np.where(h > 0, 2.8, 0.0))
+    cfg = LidarConfig(beams=32, azimuth_steps=256, dropout=0.0, range_noise_std_m=0.0, ground_vegetation=True)
+    T, t = column_poses(w, cfg.azimuth_steps)
+    sensor = LidarSensor(w, cfg, np.eye(4), vegetation=veg)
+    scan = sensor.scan(T, t, np.random.default_rng(5))
+    rng = np.random.default_rng(5)
+    r, kind, _ = sensor.cast(T, int(rng.integers(0, 2**63)))
+    r, kind = r.reshape(-1), kind.reshape(-1)
+    ray = np.nonzero((kind == HIT_TERRAIN) & np.isfinite(r))[0]
+    col = ray // cfg.beams
+    d_map = np.einsum("nij,nj->ni", T[col, :3, :3], sensor._dirs_flat[ray])
+    r_ref = r.copy()
+    r_ref[ray] = veg.apply(r[ray], T[col, :3, 3], d_map, rng)
+    kept = (kind != HIT_NONE) & (r >= cfg.min_range_m)
+    kept &= (r_ref >= cfg.min_range_m) & (r_ref <= cfg.max_range_m)
+    assert (r_ref[ray] < r[ray] - 0.01).sum() > 500  # the layer is exercised
+    np.testing.assert_allclose(np.linalg.norm(scan.points_lidar_m, axis=1), r_ref[kept], rtol=0, atol=1e-9)
 
 
 def test_ground_vegetation_of_a_generated_world_follows_its_land_cover():

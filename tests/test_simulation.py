@@ -80,8 +80,9 @@ def test_same_seed_same_frames(world):
 
 
 def test_lidar_points_lie_on_the_terrain(world):
-    """Points brought into the map frame with the (interpolated) truth land on the world's ground."""
-    sim = Simulation(_scenario(), world=world, seed=0)
+    """Points brought into the map frame with the (interpolated) truth land on the world's ground (bare: no
+    grass layer, whose returns lie up to 0.5 m above it)."""
+    sim = Simulation(_scenario().with_overrides(**{"sensors.lidar.ground_vegetation": False}), world=world, seed=0)
     for _ in range(5):
         f = sim.step_frame()
     T = f.truth.T_map_base @ sim.rig.lidar.T_base_lidar

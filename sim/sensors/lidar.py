@@ -754,7 +754,8 @@ class GroundVegetation:
         self, range_m: np.ndarray, origins: np.ndarray, d_map: np.ndarray, rng: np.random.Generator
     ) -> np.ndarray:
         """Ranges (N,) of terrain returns along rays from `origins` (N,3) in directions `d_map` (N,3, unit, map
-        frame) -> the ranges with the vegetation layer in front of the ground (see GROUND_VEGETATION_H_K)."""
+        frame) -> the ranges with the vegetation layer in front of the ground (see GROUND_VEGETATION_H_K).
+        The reference of the scan's fused kernel (`_vegetation_returns`); draws N exponentials from rng."""
         ground = origins + range_m[:, None] * d_map
         h, k = self.at(ground[:, :2])
         descend = np.maximum(-d_map[:, 2], 1e-3)  # sine of the angle below the horizon (flat-ground layer)
@@ -762,6 +763,36 @@ class GroundVegetation:
         depth_m = rng.standard_exponential(len(range_m)) / np.where(h > 0, k, 1.0)
         leaf = (h > 0) & (depth_m < in_layer_m)
         return np.where(leaf, range_m - in_layer_m + depth_m, range_m)
+
+
+@numba.njit(cache=True)
+def _vegetation_returns(r, kind, rots, origins, dirs, n_beams, veg_h, veg_k, x_min, y_max, m_per_px, unit_exp):
+    """In place: every finite terrain return r[i] (ray i = column * n_beams + beam) moved into the ground-
+    vegetation layer as GroundVegetation.apply does (same formula, same nearest-cell lookup), the j-th such
+    ray using unit_exp[j]. One pass, no temporaries (the numpy version: 15 ms per OS1-128 scan)."""
+    H, W = veg_h.shape
+    j = 0
+    for i in range(r.shape[0]):
+        if kind[i] != HIT_TERRAIN or not np.isfinite(r[i]):
+            continue
+        c = i // n_beams
+        R = rots[c]
+        dx = R[0, 0] * dirs[i, 0] + R[0, 1] * dirs[i, 1] + R[0, 2] * dirs[i, 2]
+        dy = R[1, 0] * dirs[i, 0] + R[1, 1] * dirs[i, 1] + R[1, 2] * dirs[i, 2]
+        dz = R[2, 0] * dirs[i, 0] + R[2, 1] * dirs[i, 1] + R[2, 2] * dirs[i, 2]
+        col = np.rint((origins[c, 0] + r[i] * dx - x_min) / m_per_px - 0.5)
+        row = np.rint((y_max - (origins[c, 1] + r[i] * dy)) / m_per_px - 0.5)
+        e = unit_exp[j]
+        j += 1
+        if col < 0 or col >= W or row < 0 or row >= H:
+            continue
+        h = veg_h[int(row), int(col)]
+        if h <= 0:
+            continue
+        in_layer = min(h / max(-dz, 1e-3), r[i])
+        depth = e / veg_k[int(row), int(col)]
+        if depth < in_layer:
+            r[i] = r[i] - in_layer + depth
 
 
 class LidarSensor:
@@ -893,12 +924,14 @@ class LidarSensor:
         true_range, kind, _ = self.cast(T_map_lidar_cols, foliage_seed)
         r_flat, k_flat = true_range.reshape(-1), kind.reshape(-1)
         if self.vegetation is not None:
-            ray = np.nonzero((k_flat == HIT_TERRAIN) & np.isfinite(r_flat))[0]
-            col = ray // self.cfg.beams
             T = np.asarray(T_map_lidar_cols, dtype=np.float64)
-            d_map = np.einsum("nij,nj->ni", T[col, :3, :3], self._dirs_flat[ray])
+            n_ground = int(np.count_nonzero((k_flat == HIT_TERRAIN) & np.isfinite(r_flat)))
+            v = self.vegetation
             r_flat = r_flat.copy()
-            r_flat[ray] = self.vegetation.apply(r_flat[ray], T[col, :3, 3], d_map, rng)
+            _vegetation_returns(
+                r_flat, k_flat, np.ascontiguousarray(T[:, :3, :3]), np.ascontiguousarray(T[:, :3, 3]),
+                self._dirs_flat, self.cfg.beams, v.height_m, v.extinction_per_m, float(v.canvas.x_min_m),
+                float(v.canvas.y_max_m), float(v.canvas.m_per_px), rng.standard_exponential(n_ground))
         n = _count_returns(r_flat, k_flat, float(self.cfg.min_range_m))  # nearer: blind zone, no return
         noise = rng.standard_normal(n) * self.cfg.range_noise_std_m
         lost = ~dropout_mask(n, self.cfg.dropout, rng)
