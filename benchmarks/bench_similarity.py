@@ -39,7 +39,8 @@ sys.path.insert(0, str(ROOT))
 from sim.scenario import Season, TimeOfDay, load_scenario  # noqa: E402
 from sim.world.appearance import render_ground  # noqa: E402
 from sim.world.generate import generate_world  # noqa: E402
-from sim.world.landcover import trail_mask  # noqa: E402
+from sim.world.landcover import landcover_raster, trail_mask  # noqa: E402
+from sim.world.model import LandCover  # noqa: E402
 from sim.world.orthophoto import satellite_map  # noqa: E402
 from simimap.geo import GeoRaster, MapCanvas  # noqa: E402
 from simimap.similarity.config import BevSimilarityConfig, SatSimilarityConfig  # noqa: E402
@@ -68,6 +69,19 @@ def _mean_colour_at(img: np.ndarray, colrow: np.ndarray) -> np.ndarray:
     ok = (cr[:, 0] >= 0) & (cr[:, 0] < w) & (cr[:, 1] >= 0) & (cr[:, 1] < h)
     cr = cr[ok]
     return img[cr[:, 1], cr[:, 0]].reshape(-1, 3).astype(np.float64).mean(axis=0)
+
+
+def _auc_by_class(
+    score: np.ndarray, truth: np.ndarray, cover: np.ndarray, region: np.ndarray, min_px: int = 500
+) -> dict[str, float]:
+    """ROC-AUC of trail pixels against the pixels of each other land-cover class alone, inside `region`: which
+    surroundings the score confuses with the trail (classes with fewer than min_px pixels are left out)."""
+    out = {}
+    for k in LandCover:
+        other = region & ~truth & (cover == k)
+        if k != LandCover.TRAIL and other.sum() >= min_px:
+            out[k.name.lower()] = roc_auc(score, truth, region & (truth | other))
+    return out
 
 
 def _corridor(canvas: MapCanvas, route_xy: np.ndarray, radius_m: float) -> np.ndarray:
@@ -149,6 +163,8 @@ def main(argv: list[str] | None = None) -> int:
         "similarity_cpu_s": cpu_sat,
     }
     results["satellite"]["rgb_own_road_auc"] = results["satellite"]["rgb_sat_road_auc"]
+    results["satellite"]["similarity_auc_by_class"] = _auc_by_class(
+        sat_sim.pixels, sat_truth, landcover_raster(world, sat.canvas), corridor)
     log.info("satellite: %s", results["satellite"])
 
     # ---- BEV-like renders along the route
@@ -158,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(route, axis=0), axis=1))])
     stations = np.linspace(120.0, cum[-1] - 60.0, args.locations)
     per: dict[str, dict[str, list[float]]] = {
-        c[0]: {"sim": [], "rgb_sat": [], "rgb_own": []} for c in BEV_CONDITIONS
+        c[0]: {"sim": [], "rgb_sat": [], "rgb_own": [], "by_class": []} for c in BEV_CONDITIONS
     }
     bev_ms: list[float] = []
     yy, xx = np.mgrid[0:500, 0:500]
@@ -168,6 +184,7 @@ def main(argv: list[str] | None = None) -> int:
         centre = route[i]
         canvas = MapCanvas.around(centre, 500, 0.2)
         truth = trail_mask(world, canvas)
+        cover = landcover_raster(world, canvas)
         # north-up BEV: a vehicle yaw of +90 deg (facing north) makes BevImage's image-up the map's north
         pose = Pose2(float(centre[0]), float(centre[1]), np.pi / 2)
         past = route[(cum >= s_m - 100.0) & (cum <= s_m)]
@@ -188,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
             per[name]["sim"].append(roc_auc(sim, truth, disk))
             per[name]["rgb_sat"].append(roc_auc(_colour_score(img, sat_road_rgb), truth, disk))
             per[name]["rgb_own"].append(roc_auc(_colour_score(img, own), truth, disk))
+            per[name]["by_class"].append(_auc_by_class(sim, truth, cover, disk))
             row_imgs.append(_label(img, name))
             row_sims.append(_to_rgb_vis(sim))
         fig = np.vstack([np.hstack(row_imgs), np.hstack(row_sims)])
@@ -199,6 +217,10 @@ def main(argv: list[str] | None = None) -> int:
             "similarity_auc_min": float(np.min(d["sim"])),
             "rgb_sat_road_auc": float(np.mean(d["rgb_sat"])),
             "rgb_own_road_auc": float(np.mean(d["rgb_own"])),
+            "similarity_auc_by_class": {  # mean over the locations where the class is present
+                k.name.lower(): float(np.mean(v)) for k in LandCover
+                if (v := [b[k.name.lower()] for b in d["by_class"] if k.name.lower() in b])
+            },
         }
     results["bev_ms_per_frame"] = float(np.median(bev_ms))
     if args.real_bev_frames > 0:
@@ -352,6 +374,18 @@ def _table(r: dict) -> str:
             f"| {name} | {d['similarity_auc']:.3f} | {d['rgb_sat_road_auc']:.3f} | "
             f"{d['rgb_own_road_auc']:.3f} |"
         )
+    classes = [k.name.lower() for k in LandCover if k != LandCover.TRAIL]
+    lines += [
+        "",
+        "Similarity space, trail against each land cover alone (which surroundings it confuses with the trail;",
+        "mean over the locations where the class covers at least 500 px):",
+        "",
+        "| condition | " + " | ".join(c.replace("_", " ") for c in classes) + " |",
+        "|---|" + "---|" * len(classes),
+    ]
+    for name in ["satellite"] + [c[0] for c in BEV_CONDITIONS]:
+        by = r[name]["similarity_auc_by_class"]
+        lines.append(f"| {name} | " + " | ".join(f"{by[c]:.3f}" if c in by else "—" for c in classes) + " |")
     s = r["satellite"]
     lines += [
         "",

@@ -110,8 +110,9 @@ class LidarConfig(_Model):
     dropout: Fraction = 0.02  # fraction of returns lost
     mount_height_m: float = Field(1.9, gt=0.3, le=4.0)  # above the base frame origin
     # returns from the grass / shrub / herb layer over the ground (Beer-Lambert per land cover,
-    # sim.sensors.lidar): real off-road ground is rarely bare; false gives the bare heightfield
-    ground_vegetation: bool = True
+    # sim.sensors.lidar). Off by default: the cameras render no grass, so the BEV would colour a grass
+    # return with the ground 0.2-0.4x its distance farther away (parallax); on suits LiDAR-only studies
+    ground_vegetation: bool = False
 
 
 class CameraConfig(_Model):

@@ -171,7 +171,7 @@ class _ProgressLines:
             return
         self.last = now
         el = (now - self.t0) / 60.0
-        if self.total:
+        if self.total and self.n < self.total:  # the total is an estimate: past it, count frames only
             left = el * (self.total - self.n) / self.n
             pct = 100 * self.n / self.total
             msg = f"{self.n}/{self.total} frames ({pct:.0f} %), {el:.1f} min, ~{left:.1f} min left"

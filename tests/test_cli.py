@@ -129,6 +129,10 @@ def test_progress_lines_for_a_log_file(monkeypatch, capsys):
         p.tick()
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 2 and err[-1].startswith("localize: 2/4 frames (50 %)") and "min left" in err[-1]
+    for _ in range(3):  # past the estimated total: a count, never a negative time left
+        p.tick()
+    err = capsys.readouterr().err.splitlines()
+    assert err[-1].startswith("localize: 5 frames,") and "left" not in err[-1]
     monkeypatch.setattr(experiment, "PROGRESS_EVERY_S", 3600.0)
     p.tick()
     assert capsys.readouterr().err == ""
