@@ -7,17 +7,16 @@ import pytest
 
 from sim.scenario import LidarConfig, Scenario
 from sim.sensors.lidar import (
-    GROUND_VEGETATION_H_K,
     HIT_FOLIAGE,
     HIT_NONE,
     HIT_ROCK,
     HIT_TERRAIN,
     HIT_TRUNK,
-    GroundVegetation,
     LidarSensor,
     beam_elevations_rad,
     range_image,
 )
+from sim.world.ground_cover import GROUND_VEGETATION_H_K, GroundVegetation
 from sim.world.model import LandCover, ObjectKind, Objects, World
 from simimap.geo import GeoFrame, MapCanvas
 

@@ -247,3 +247,19 @@ def test_every_scene_compiles(path):
         mujoco.mj_step(scene.physics_model, d)
     assert np.all(np.isfinite(d.qpos))
     assert all(d.warning[i].number == 0 for i in range(len(d.warning)))
+
+
+def test_render_terrain_shows_the_ground_vegetation_top_when_the_lidar_sees_the_layer(world):
+    """With sensors.lidar.ground_vegetation on, the cameras' ground surface is the layer's top (soil height +
+    layer height at every vertex), so a LiDAR return from the grass and the camera pixel that colours it look at
+    the same surface; the trail (no layer) keeps the soil height."""
+    from sim.world.build import _tile_mesh
+    from sim.world.ground_cover import GroundVegetation
+
+    veg = GroundVegetation.of_world(world)
+    x0, y0 = world.route_xy_map_m[40] - 10.0
+    bare, _, _ = _tile_mesh(x0, y0, 20.0, 1.0, world, skirt_m=0.0)
+    grass, _, _ = _tile_mesh(x0, y0, 20.0, 1.0, world, skirt_m=0.0, canopy=veg)
+    layer_h = veg.at(bare[:, :2])[0]
+    np.testing.assert_allclose(grass[:, 2] - bare[:, 2], layer_h, atol=1e-9)
+    assert (layer_h > 0).mean() > 0.3 and (layer_h == 0).any()  # both grass and bare (trail) vertices

@@ -11,7 +11,9 @@ What the model holds, and why:
   north (the north-up grid is flipped); elevation is normalized to [0, 1] x size[2] above the geom's z. The
   height field is in geom group `GROUP_PHYSICS_ONLY` and never drawn (the tiles below are drawn instead).
 - **Render terrain**: square mesh tiles (`tile_size_m`, vertices every `tile_vertex_m`, heights from
-  `World.height_at`) over a corridor around the route; contype = conaffinity = 0. Their ground textures
+  `World.height_at`, plus the ground-vegetation layer's height where `sensors.lidar.ground_vegetation` is on,
+  so the cameras see the grass top the LiDAR returns from: sim.world.ground_cover) over a corridor around the
+  route; contype = conaffinity = 0. Their ground textures
   (`sim.world.appearance.render_ground` at the drive season and time of day, RGB and thermal IR) are rendered
   once at build time into a CPU-side cache, and *streamed*: MuJoCo's GL context holds at most 1000 textures
   and materials, so the model has a fixed pool of `texture_slots` slot textures/materials per modality, and
@@ -49,6 +51,7 @@ from scipy.spatial import cKDTree
 
 from sim.scenario import CameraConfig, LidarConfig, Season, TimeOfDay
 from sim.ugv import constants as C
+from sim.world.ground_cover import GroundVegetation
 from sim.world.model import ObjectKind, World
 from simimap.config import Config
 from simimap.geo import MapCanvas
@@ -349,6 +352,7 @@ def _tile_mesh(
     world: World,
     skirt_m: float = 0.3,
     tex_margin: float = 0.0,
+    canopy: GroundVegetation | None = None,
 ) -> tuple[np.ndarray, ...]:
     """Vertices (V,3), faces (F,3) and texcoords (V,2) of one terrain tile whose south-west corner is x0, y0.
 
@@ -358,11 +362,15 @@ def _tile_mesh(
     drawn tile: without it, mip-mapped tile borders show as seams.
     A skirt (the border copied `skirt_m` down, with its own vertices so the surface normals are untouched)
     hides the hairline cracks where a fine tile meets a coarse one (T-junctions between levels of detail).
+    canopy: the ground-vegetation layer whose top the cameras see (the surface is raised by its height).
     """
     n = int(round(size / step)) + 1
     s = np.linspace(0.0, size, n)
     X, Y = np.meshgrid(x0 + s, y0 + s)
-    Z = world.height_at(np.stack([X, Y], axis=-1))
+    XY = np.stack([X, Y], axis=-1)
+    Z = world.height_at(XY)
+    if canopy is not None:
+        Z = Z + canopy.at(XY.reshape(-1, 2))[0].reshape(Z.shape)
     verts = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1)
     scale = 1.0 - 2.0 * tex_margin
     uv = tex_margin + scale * np.stack([(X.ravel() - x0) / size, (y0 + size - Y.ravel()) / size], axis=1)
@@ -526,6 +534,8 @@ def build_scene(
     if not cfg.render_terrain:
         need[:] = False
     sw, centers = sw[need], centers[need]
+    # with the LiDAR's ground-vegetation layer on, the cameras see its top, as the LiDAR does (ground_cover.py)
+    canopy = GroundVegetation.of_world(world) if len(sw) and sensors.lidar.ground_vegetation else None
     tpx = int(round(S / cfg.texture_m_per_px))
     mpx = TEXTURE_MARGIN_PX
     tex_px = tpx + 2 * mpx  # each tile's texture: the tile plus a margin (see _tile_mesh)
@@ -571,7 +581,7 @@ def build_scene(
         c3 = None
         for suffix, step in (("", cfg.tile_vertex_m), ("_far", cfg.tile_far_vertex_m)):
             verts, faces, uv = _tile_mesh(
-                float(corner[0]), float(corner[1]), S, step, world, tex_margin=mpx / tex_px
+                float(corner[0]), float(corner[1]), S, step, world, tex_margin=mpx / tex_px, canopy=canopy
             )
             name = f"{C.TILE_PREFIX}{i}{suffix}"
             mesh = spec.add_mesh(name=name)

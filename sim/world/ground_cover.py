@@ -1,0 +1,83 @@
+"""Ground vegetation: the grass, shrub and herb layer over the bare terrain, from the world's land cover.
+
+Used when `sensors.lidar.ground_vegetation` is on, by both kinds of sensor, so that they see the same surface:
+the LiDAR returns from inside the layer (sim.sensors.lidar, Beer-Lambert depths below), and the cameras see
+the layer's top (sim.world.build raises the render terrain by the layer height; the physics terrain, on which
+the wheels roll, stays the soil). At the grazing angles of most ground beams the path through the layer is
+h / sin(descent) >> 1/k, so nearly all returns come from within a few centimetres of the layer's top, where
+the cameras see the grass: the BEV then colours a grass return with the grass it came from, not with the
+ground 0.2-0.4x its distance farther along the camera ray, as it would if the cameras saw the bare soil.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sim.world.landcover import landcover_raster
+from sim.world.model import LandCover, World
+from simimap.geo import MapCanvas
+
+# The terrain is a bare heightfield, but most of the ground beside the trails carries grass, herbs or low shrubs
+# that a beam meets before the soil. Each land-cover class gets a layer of height h over the ground with
+# Beer-Lambert extinction k = G * LAD, G = 0.5 and leaf area density LAD = LAI / h, the LAI from Asner, Scurlock
+# & Hicke, "Global synthesis of leaf area index observations", Global Ecology & Biogeography 12 (2003) 191-205
+# (grasslands 1.7, shrublands 2.1; herb layer of a forest floor about 0.5). A beam crossing the layer's top
+# returns at an exponential depth along the ray (mean 1/k) if that lies before the ground, else from the
+# ground: returns in grass scatter up to h above the soil, independently in every scan, as a real LiDAR's do.
+GROUND_VEGETATION_H_K = {  # LandCover -> (layer height m, extinction 1/m)
+    LandCover.GRASS: (0.30, 0.5 * 1.7 / 0.30),
+    LandCover.SHRUB: (0.50, 0.5 * 2.1 / 0.50),
+    LandCover.FOREST: (0.10, 0.5 * 0.5 / 0.10),
+}
+
+
+class GroundVegetation:
+    """Height (H,W) m and extinction (H,W) 1/m of the ground-vegetation layer on a north-up canvas."""
+
+    def __init__(self, canvas: MapCanvas, height_m: np.ndarray, extinction_per_m: np.ndarray) -> None:
+        if height_m.shape != canvas.shape or extinction_per_m.shape != canvas.shape:
+            raise ValueError(f"vegetation rasters {height_m.shape}, {extinction_per_m.shape} != canvas {canvas.shape}")
+        if np.any((height_m > 0) & ~(extinction_per_m > 0)):
+            raise ValueError("a vegetation layer with height > 0 needs an extinction coefficient > 0")
+        self.canvas = canvas
+        self.height_m = np.asarray(height_m, dtype=np.float32)
+        self.extinction_per_m = np.asarray(extinction_per_m, dtype=np.float32)
+
+    @staticmethod
+    def of_world(world: World, m_per_px: float = 1.0) -> GroundVegetation:
+        """The layer from the world's land cover (GROUND_VEGETATION_H_K) on a `m_per_px` grid over the world
+        (1 m: 8 bytes per m^2, 0.2 GB for paper_10km's world; the layer is a statistical one, its cells need
+        not resolve the trail edges)."""
+        wc = world.canvas
+        canvas = MapCanvas(wc.x_min_m, wc.y_max_m, m_per_px, max(1, round(wc.width_px * wc.m_per_px / m_per_px)),
+                           max(1, round(wc.height_px * wc.m_per_px / m_per_px)))
+        cls = landcover_raster(world, canvas)
+        h = np.zeros(cls.shape, np.float32)
+        k = np.zeros(cls.shape, np.float32)
+        for cover, (h_m, k_per_m) in GROUND_VEGETATION_H_K.items():
+            h[cls == cover], k[cls == cover] = h_m, k_per_m
+        return GroundVegetation(canvas, h, k)
+
+    def at(self, xy_map_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(height m, extinction 1/m) at (N,2) map points (nearest cell; 0 outside the canvas)."""
+        cr = np.rint(self.canvas.map_to_px(xy_map_m)).astype(np.intp)
+        h, w = self.canvas.shape
+        inside = (cr[:, 0] >= 0) & (cr[:, 0] < w) & (cr[:, 1] >= 0) & (cr[:, 1] < h)
+        c, r = np.clip(cr[:, 0], 0, w - 1), np.clip(cr[:, 1], 0, h - 1)
+        h_m = np.where(inside, self.height_m[r, c], 0.0).astype(np.float64)
+        return h_m, np.where(inside, self.extinction_per_m[r, c], 1.0).astype(np.float64)
+
+    def apply(
+        self, range_m: np.ndarray, origins: np.ndarray, d_map: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
+        """Ranges (N,) of terrain returns along rays from `origins` (N,3) in directions `d_map` (N,3, unit, map
+        frame) -> the ranges with the vegetation layer in front of the ground (see GROUND_VEGETATION_H_K).
+        The reference of the LiDAR scan's fused kernel (`sim.sensors.lidar._vegetation_returns`); draws N
+        exponentials from rng."""
+        ground = origins + range_m[:, None] * d_map
+        h, k = self.at(ground[:, :2])
+        descend = np.maximum(-d_map[:, 2], 1e-3)  # sine of the angle below the horizon (flat-ground layer)
+        in_layer_m = np.minimum(h / descend, range_m)  # path length from the layer's top down to the ground
+        depth_m = rng.standard_exponential(len(range_m)) / np.where(h > 0, k, 1.0)
+        leaf = (h > 0) & (depth_m < in_layer_m)
+        return np.where(leaf, range_m - in_layer_m + depth_m, range_m)
