@@ -11,6 +11,7 @@ and ms per frame (mean, p95) on this machine.
     python benchmarks/bench_odometry.py                       # default scene, both modes
     python benchmarks/bench_odometry.py --scene paper_5km --frames 3000
     python benchmarks/bench_odometry.py --json results.json
+    python benchmarks/bench_odometry.py --ground-vegetation   # LiDAR returns from the grass / shrub layer
 
 The paper's FAST-LIO drifted to 24.47 m ATE over 5.2 km (Table II) in real off-road terrain.
 """
@@ -69,11 +70,14 @@ def kitti_drift(est: np.ndarray, gt: np.ndarray, step: int = 10) -> tuple[float,
     return 100.0 * float(np.mean(t_err)), float(np.degrees(np.mean(r_err)) * 100.0), len(t_err)
 
 
-def run_scene(scene: str, modes: list[str], max_frames: int | None, seed: int | None) -> list[dict]:
+def run_scene(
+    scene: str, modes: list[str], max_frames: int | None, seed: int | None, vegetation: bool = False
+) -> list[dict]:
     from sim.scenario import load_scenario
     from sim.simulation import Simulation
 
-    sc = load_scenario(scene).with_overrides(**{"sensors.cameras_enabled": False})
+    sc = load_scenario(scene).with_overrides(
+        **{"sensors.cameras_enabled": False, "sensors.lidar.ground_vegetation": vegetation})
     sim = Simulation(sc, seed=seed)
     odos = {m: LidarInertialOdometry(sim.rig, OdometryConfig(mode=m)) for m in modes}
     T_est = {m: [] for m in modes}
@@ -102,7 +106,7 @@ def run_scene(scene: str, modes: list[str], max_frames: int | None, seed: int | 
         dyaw = np.degrees(np.abs(wrap_angle(est[:, 2] - gt[:, 2])))
         tr, rot, nseg = kitti_drift(est, gt)
         rows.append(dict(
-            scene=scene, mode=m, frames=n, distance_m=round(dist, 1),
+            scene=scene, mode=m, ground_vegetation=vegetation, frames=n, distance_m=round(dist, 1),
             drift_pct=round(tr, 3), rot_deg_per_100m=round(rot, 4), segments=nseg,
             ate_m=round(ate(est[:, :2], gt[:, :2]), 3),
             final_error_m=round(float(np.linalg.norm(est[-1, :2] - gt[-1, :2])), 3),
@@ -120,11 +124,13 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=None, help="stop after this many frames")
     ap.add_argument("--seed", type=int, default=None)
     ap.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
+    ap.add_argument("--ground-vegetation", action="store_true",
+                    help="LiDAR returns from the grass / shrub layer (sensors.lidar.ground_vegetation)")
     args = ap.parse_args()
     rows = []
     for scene in args.scene or ["default"]:
-        rows += run_scene(scene, args.modes.split(","), args.frames, args.seed)
-    keys = ["scene", "mode", "frames", "distance_m", "drift_pct", "rot_deg_per_100m", "ate_m",
+        rows += run_scene(scene, args.modes.split(","), args.frames, args.seed, args.ground_vegetation)
+    keys = ["scene", "mode", "ground_vegetation", "frames", "distance_m", "drift_pct", "rot_deg_per_100m", "ate_m",
             "final_error_m",
             "yaw_final_deg", "yaw_abs_mean_deg", "ms_mean", "ms_p95", "degraded_frames"]
     print(" | ".join(keys))
