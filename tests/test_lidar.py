@@ -336,17 +336,23 @@ def test_fast_object_pass_matches_the_per_ray_reference_exactly():
         assert np.array_equal(r1, r2)
 
 
-def test_ground_vegetation_returns_lie_in_the_layer_and_bare_ground_is_unchanged():
-    """With a 0.3 m grass layer on the west half (x < 0) of the world and bare ground on the east half, a terrain
-    return in the west comes from the ray's last h / sin(descent) metres before the ground (inside the layer), most
-    of them above the ground, and in the east exactly from where it came without the layer."""
+def _west_grass_layer():
+    """The synthetic world with a 0.3 m grass layer on its west half (x < 0), a noise-free LiDAR config with the
+    layer on, and the column poses of one revolution: (world, layer, cfg, T_map_lidar_cols, t_cols_s)."""
     w = synthetic_world()
     h = np.zeros(w.canvas.shape)
     xs, _ = w.canvas.pixel_centers_map_m()
     h[:, xs < 0] = 0.3
     veg = GroundVegetation(w.canvas, h, np.where(h > 0, 2.8, 0.0))
     cfg = LidarConfig(beams=32, azimuth_steps=256, dropout=0.0, range_noise_std_m=0.0, ground_vegetation=True)
-    T, t = column_poses(w, cfg.azimuth_steps)
+    return (w, veg, cfg, *column_poses(w, cfg.azimuth_steps))
+
+
+def test_ground_vegetation_returns_lie_in_the_layer_and_bare_ground_is_unchanged():
+    """With a 0.3 m grass layer on the west half (x < 0) of the world and bare ground on the east half, a terrain
+    return in the west comes from the ray's last h / sin(descent) metres before the ground (inside the layer), most
+    of them above the ground, and in the east exactly from where it came without the layer."""
+    w, veg, cfg, T, t = _west_grass_layer()
     plain = LidarSensor(w, cfg.model_copy(update={"ground_vegetation": False}), np.eye(4))
     s_bare = plain.scan(T, t, np.random.default_rng(1))
     s_veg = LidarSensor(w, cfg, np.eye(4), vegetation=veg).scan(T, t, np.random.default_rng(1))
@@ -361,19 +367,13 @@ def test_ground_vegetation_returns_lie_in_the_layer_and_bare_ground_is_unchanged
     assert np.mean(shorter[west] > 0.05) > 0.5
     np.testing.assert_allclose(shorter[east], 0.0, atol=1e-9)
     with pytest.raises(ValueError, match="extinction"):
-        GroundVegetation(w.canvas, h, np.zeros_like(h))
+        GroundVegetation(w.canvas, veg.height_m, np.zeros_like(veg.height_m))
 
 
 def test_fused_ground_vegetation_kernel_matches_the_numpy_reference():
     """The scan's one-pass vegetation kernel gives the ranges of GroundVegetation.apply on the same casts and the
     same random draws (foliage seed first, then one exponential per terrain return)."""
-    w = synthetic_world()
-    h = np.zeros(w.canvas.shape)
-    xs, _ = w.canvas.pixel_centers_map_m()
-    h[:, xs < 0] = 0.3
-    veg = GroundVegetation(w.canvas, h, np.where(h > 0, 2.8, 0.0))
-    cfg = LidarConfig(beams=32, azimuth_steps=256, dropout=0.0, range_noise_std_m=0.0, ground_vegetation=True)
-    T, t = column_poses(w, cfg.azimuth_steps)
+    w, veg, cfg, T, t = _west_grass_layer()
     sensor = LidarSensor(w, cfg, np.eye(4), vegetation=veg)
     scan = sensor.scan(T, t, np.random.default_rng(5))
     rng = np.random.default_rng(5)
