@@ -16,7 +16,7 @@ from sim.sensors.lidar import (
     beam_elevations_rad,
     range_image,
 )
-from sim.world.ground_cover import GROUND_VEGETATION_H_K, GroundVegetation
+from sim.world.ground_cover import GROUND_VEGETATION_H_K, GroundVegetation, terrain_normals
 from sim.world.model import LandCover, ObjectKind, Objects, World
 from simimap.geo import GeoFrame, MapCanvas
 
@@ -350,8 +350,9 @@ def _west_grass_layer():
 
 def test_ground_vegetation_returns_lie_in_the_layer_and_bare_ground_is_unchanged():
     """With a 0.3 m grass layer on the west half (x < 0) of the world and bare ground on the east half, a terrain
-    return in the west comes from the ray's last h / sin(descent) metres before the ground (inside the layer), most
-    of them above the ground, and in the east exactly from where it came without the layer."""
+    return in the west comes from the ray's last h n_z / (-d . n) metres before the ground (inside the layer over
+    the local ground plane of normal n), most of them above the ground, and in the east exactly from where it came
+    without the layer."""
     w, veg, cfg, T, t = _west_grass_layer()
     plain = LidarSensor(w, cfg.model_copy(update={"ground_vegetation": False}), np.eye(4))
     s_bare = plain.scan(T, t, np.random.default_rng(1))
@@ -360,14 +361,33 @@ def test_ground_vegetation_returns_lie_in_the_layer_and_bare_ground_is_unchanged
     bare = to_map(s_bare, T, t)
     r_bare = np.linalg.norm(s_bare.points_lidar_m, axis=1)
     shorter = r_bare - np.linalg.norm(s_veg.points_lidar_m, axis=1)
-    descend = -s_bare.points_lidar_m[:, 2] / r_bare  # the LiDAR is level: its z is the map's
+    d = s_bare.points_lidar_m / r_bare[:, None]  # ray directions (the LiDAR is level and unrotated: map axes)
+    n = terrain_normals(w, bare[:, :2])
+    in_layer = 0.3 * n[:, 2] / np.maximum(-np.einsum("ij,ij->i", d, n), 1e-3)
     west, east = bare[:, 0] < -0.5, bare[:, 0] > 0.5
     assert west.sum() > 500 and east.sum() > 500
-    assert shorter[west].min() > -1e-9 and np.all(shorter[west] <= 0.3 / descend[west] + 1e-9)
+    assert shorter[west].min() > -1e-9 and np.all(shorter[west] <= in_layer[west] + 1e-6)
     assert np.mean(shorter[west] > 0.05) > 0.5
     np.testing.assert_allclose(shorter[east], 0.0, atol=1e-9)
     with pytest.raises(ValueError, match="extinction"):
         GroundVegetation(w.canvas, veg.height_m, np.zeros_like(veg.height_m))
+
+
+def test_a_beam_rising_onto_a_grassy_hillside_crosses_the_layer_only_near_the_slope():
+    """A beam rising 5 deg onto a 20 deg upslope 30 m away meets its 0.3 m grass only over h n_z / (-d . n) ~ 1.1 m
+    before the ground (the local slope, not the flat-ground h / sin(descent), which has no meaning for a rising
+    beam and would put the return anywhere along the ray, even at the sensor)."""
+    canvas = MapCanvas(-50.0, 50.0, 1.0, 100, 100)
+    veg = GroundVegetation(canvas, np.full(canvas.shape, 0.3), np.full(canvas.shape, 2.8))
+    el, slope = np.deg2rad(5.0), np.deg2rad(20.0)
+    d = np.array([[np.cos(el), 0.0, np.sin(el)]])
+    n = np.array([[-np.sin(slope), 0.0, np.cos(slope)]])  # ground rising toward +x
+    r = veg.apply(np.full(1000, 30.0), np.zeros((1000, 3)), np.repeat(d, 1000, 0), np.repeat(n, 1000, 0),
+                  np.random.default_rng(0))
+    in_layer = 0.3 * np.cos(slope) / -(d @ n.T).item()
+    assert 1.0 < in_layer < 1.6
+    assert r.min() >= 30.0 - in_layer - 1e-9 and r.max() <= 30.0
+    assert np.mean(r < 30.0) > 0.9  # most beams do return from the grass
 
 
 def test_fused_ground_vegetation_kernel_matches_the_numpy_reference():
@@ -383,7 +403,8 @@ def test_fused_ground_vegetation_kernel_matches_the_numpy_reference():
     col = ray // cfg.beams
     d_map = np.einsum("nij,nj->ni", T[col, :3, :3], sensor._dirs_flat[ray])
     r_ref = r.copy()
-    r_ref[ray] = veg.apply(r[ray], T[col, :3, 3], d_map, rng)
+    ground = T[col, :3, 3] + r[ray, None] * d_map
+    r_ref[ray] = veg.apply(r[ray], T[col, :3, 3], d_map, terrain_normals(w, ground[:, :2]), rng)
     kept = (kind != HIT_NONE) & (r >= cfg.min_range_m)
     kept &= (r_ref >= cfg.min_range_m) & (r_ref <= cfg.max_range_m)
     assert (r_ref[ray] < r[ray] - 0.01).sum() > 500  # the layer is exercised

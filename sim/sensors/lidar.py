@@ -698,10 +698,25 @@ def _center_grid(world: World, cell_m: float):
 
 
 @numba.njit(cache=True)
-def _vegetation_returns(r, kind, rots, origins, dirs, n_beams, veg_h, veg_k, x_min, y_max, m_per_px, unit_exp):
+def _ground_normal(x, y, z, x_min, y_max, m_per_px):
+    """Unit upward normal (nx, ny, nz) of the bilinear terrain at map (x, y): central differences of `_height`
+    half a cell either side (the same heights as World.height_at)."""
+    h, w = z.shape
+    inv_m = 1.0 / m_per_px
+    e = 0.5 * m_per_px
+    gx = (_height(x + e, y, z, x_min, y_max, inv_m, h, w) - _height(x - e, y, z, x_min, y_max, inv_m, h, w)) / (2 * e)
+    gy = (_height(x, y + e, z, x_min, y_max, inv_m, h, w) - _height(x, y - e, z, x_min, y_max, inv_m, h, w)) / (2 * e)
+    inv_n = 1.0 / math.sqrt(gx * gx + gy * gy + 1.0)
+    return -gx * inv_n, -gy * inv_n, inv_n
+
+
+@numba.njit(cache=True)
+def _vegetation_returns(r, kind, rots, origins, dirs, n_beams, veg_h, veg_k, x_min, y_max, m_per_px, z,
+                        z_x_min, z_y_max, z_m_per_px, unit_exp):
     """In place: every finite terrain return r[i] (ray i = column * n_beams + beam) moved into the ground-
-    vegetation layer as GroundVegetation.apply does (same formula, same nearest-cell lookup), the j-th such
-    ray using unit_exp[j]. One pass, no temporaries (the numpy version: 15 ms per OS1-128 scan)."""
+    vegetation layer as GroundVegetation.apply does (same formula, same nearest-cell lookup, the ground normal
+    from the terrain grid z), the j-th such ray using unit_exp[j]. One pass, no temporaries (the numpy
+    version: 15 ms per OS1-128 scan)."""
     H, W = veg_h.shape
     j = 0
     for i in range(r.shape[0]):
@@ -712,8 +727,9 @@ def _vegetation_returns(r, kind, rots, origins, dirs, n_beams, veg_h, veg_k, x_m
         dx = R[0, 0] * dirs[i, 0] + R[0, 1] * dirs[i, 1] + R[0, 2] * dirs[i, 2]
         dy = R[1, 0] * dirs[i, 0] + R[1, 1] * dirs[i, 1] + R[1, 2] * dirs[i, 2]
         dz = R[2, 0] * dirs[i, 0] + R[2, 1] * dirs[i, 1] + R[2, 2] * dirs[i, 2]
-        col = np.rint((origins[c, 0] + r[i] * dx - x_min) / m_per_px - 0.5)
-        row = np.rint((y_max - (origins[c, 1] + r[i] * dy)) / m_per_px - 0.5)
+        gx, gy = origins[c, 0] + r[i] * dx, origins[c, 1] + r[i] * dy
+        col = np.rint((gx - x_min) / m_per_px - 0.5)
+        row = np.rint((y_max - gy) / m_per_px - 0.5)
         e = unit_exp[j]
         j += 1
         if col < 0 or col >= W or row < 0 or row >= H:
@@ -721,7 +737,9 @@ def _vegetation_returns(r, kind, rots, origins, dirs, n_beams, veg_h, veg_k, x_m
         h = veg_h[int(row), int(col)]
         if h <= 0:
             continue
-        in_layer = min(h / max(-dz, 1e-3), r[i])
+        nx, ny, nz = _ground_normal(gx, gy, z, z_x_min, z_y_max, z_m_per_px)
+        incidence = max(-(dx * nx + dy * ny + dz * nz), 1e-3)
+        in_layer = min(h * nz / incidence, r[i])
         depth = e / veg_k[int(row), int(col)]
         if depth < in_layer:
             r[i] = r[i] - in_layer + depth
@@ -863,7 +881,9 @@ class LidarSensor:
             _vegetation_returns(
                 r_flat, k_flat, np.ascontiguousarray(T[:, :3, :3]), np.ascontiguousarray(T[:, :3, 3]),
                 self._dirs_flat, self.cfg.beams, v.height_m, v.extinction_per_m, float(v.canvas.x_min_m),
-                float(v.canvas.y_max_m), float(v.canvas.m_per_px), rng.standard_exponential(n_ground))
+                float(v.canvas.y_max_m), float(v.canvas.m_per_px), self._z, float(self.world.canvas.x_min_m),
+                float(self.world.canvas.y_max_m), float(self.world.canvas.m_per_px),
+                rng.standard_exponential(n_ground))
         n = _count_returns(r_flat, k_flat, float(self.cfg.min_range_m))  # nearer: blind zone, no return
         noise = rng.standard_normal(n) * self.cfg.range_noise_std_m
         lost = ~dropout_mask(n, self.cfg.dropout, rng)

@@ -31,6 +31,18 @@ GROUND_VEGETATION_H_K = {  # LandCover -> (layer height m, extinction 1/m)
 }
 
 
+def terrain_normals(world: World, xy_map_m: np.ndarray) -> np.ndarray:
+    """(N,3) unit upward normals of the world's bilinear terrain at (N,2) map points: central differences of
+    World.height_at half a grid cell either side (what the LiDAR's kernel computes)."""
+    xy = np.asarray(xy_map_m, dtype=np.float64).reshape(-1, 2)
+    e = 0.5 * world.canvas.m_per_px
+    ex, ey = np.array([e, 0.0]), np.array([0.0, e])
+    gx = (world.height_at(xy + ex) - world.height_at(xy - ex)) / (2 * e)
+    gy = (world.height_at(xy + ey) - world.height_at(xy - ey)) / (2 * e)
+    n = np.stack([-gx, -gy, np.ones_like(gx)], axis=1)
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
 class GroundVegetation:
     """Height (H,W) m and extinction (H,W) 1/m of the ground-vegetation layer on a north-up canvas."""
 
@@ -68,16 +80,20 @@ class GroundVegetation:
         return h_m, np.where(inside, self.extinction_per_m[r, c], 1.0).astype(np.float64)
 
     def apply(
-        self, range_m: np.ndarray, origins: np.ndarray, d_map: np.ndarray, rng: np.random.Generator
+        self, range_m: np.ndarray, origins: np.ndarray, d_map: np.ndarray, normals: np.ndarray,
+        rng: np.random.Generator,
     ) -> np.ndarray:
         """Ranges (N,) of terrain returns along rays from `origins` (N,3) in directions `d_map` (N,3, unit, map
-        frame) -> the ranges with the vegetation layer in front of the ground (see GROUND_VEGETATION_H_K).
-        The reference of the LiDAR scan's fused kernel (`sim.sensors.lidar._vegetation_returns`); draws N
-        exponentials from rng."""
+        frame) onto ground of unit upward normals `normals` (N,3) -> the ranges with the vegetation layer in
+        front of the ground (see GROUND_VEGETATION_H_K). The layer is h thick vertically over the local ground
+        plane, h * n_z along its normal, so a ray meets it over h * n_z / (-d . n) before the ground: on flat
+        ground h / sin(descent); a beam rising onto a hillside crosses the layer over a short path too (a
+        flat-ground formula would put it in grass for the whole ray). The reference of the LiDAR scan's fused
+        kernel (`sim.sensors.lidar._vegetation_returns`); draws N exponentials from rng."""
         ground = origins + range_m[:, None] * d_map
         h, k = self.at(ground[:, :2])
-        descend = np.maximum(-d_map[:, 2], 1e-3)  # sine of the angle below the horizon (flat-ground layer)
-        in_layer_m = np.minimum(h / descend, range_m)  # path length from the layer's top down to the ground
+        incidence = np.maximum(-np.einsum("ij,ij->i", d_map, normals), 1e-3)  # cosine to the ground normal
+        in_layer_m = np.minimum(h * normals[:, 2] / incidence, range_m)  # path from the layer's top to the ground
         depth_m = rng.standard_exponential(len(range_m)) / np.where(h > 0, k, 1.0)
         leaf = (h > 0) & (depth_m < in_layer_m)
         return np.where(leaf, range_m - in_layer_m + depth_m, range_m)
