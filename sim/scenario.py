@@ -109,9 +109,8 @@ class LidarConfig(_Model):
     range_noise_std_m: float = Field(0.03, ge=0.0, le=1.0)  # OS1-128 datasheet precision: 1-3 cm
     dropout: Fraction = 0.02  # fraction of returns lost
     mount_height_m: float = Field(1.9, gt=0.3, le=4.0)  # above the base frame origin
-    # returns from the grass / shrub / herb layer over the ground (Beer-Lambert per land cover,
-    # sim.sensors.lidar). Off by default: the cameras render no grass, so the BEV would colour a grass
-    # return with the ground 0.2-0.4x its distance farther away (parallax); on suits LiDAR-only studies
+    # the grass / shrub / herb layer over the soil (sim.world.ground_cover): the LiDAR returns from inside it,
+    # the cameras see its top. Off by default: SimiMapPose does not yet localize well on its BEVs (README)
     ground_vegetation: bool = False
 
 

@@ -3,10 +3,11 @@
 Used when `sensors.lidar.ground_vegetation` is on, by both kinds of sensor, so that they see the same surface:
 the LiDAR returns from inside the layer (sim.sensors.lidar, Beer-Lambert depths below), and the cameras see
 the layer's top (sim.world.build raises the render terrain by the layer height; the physics terrain, on which
-the wheels roll, stays the soil). At the grazing angles of most ground beams the path through the layer is
-h / sin(descent) >> 1/k, so nearly all returns come from within a few centimetres of the layer's top, where
-the cameras see the grass: the BEV then colours a grass return with the grass it came from, not with the
-ground 0.2-0.4x its distance farther along the camera ray, as it would if the cameras saw the bare soil.
+the wheels roll, stays the soil). At the grazing angles of most ground beams the path through the layer
+(h / sin(descent) on flat ground) is much longer than the mean depth 1/k, so most returns lie a few
+centimetres below the layer's top (0.35 m along a ray 5 deg down: 3 cm), where the cameras see the grass: the
+BEV colours a grass return with grass near where it came from, not with the ground 0.2-0.4x its distance
+farther along the camera ray, as it would if the cameras saw the bare soil.
 """
 
 from __future__ import annotations
