@@ -32,6 +32,7 @@ from sim.scenario import Scenario
 from sim.ugv import constants as C
 from sim.ugv.drive import UgvDrive
 from sim.world.build import Scene, SceneConfig, build_scene, lidar_pose_base
+from sim.world.ground_cover import GroundVegetation
 from sim.world.model import World
 from simimap.config import Config
 from simimap.types import CameraImage, Frame, ImuSamples, SensorRig, TruthState
@@ -85,9 +86,12 @@ class Simulation:
         if not scenario.sensors.cameras_enabled or self.cfg.render_process:
             # nothing will be drawn: skip the render tiles and their ground textures (most of the build time)
             scene_cfg = scene_cfg.model_copy(update={"render_terrain": False})
-        self.scene: Scene = build_scene(world, scenario.drive.season, scenario.drive.time_of_day, scene_cfg)
-        self.model = self.scene.physics_model
         s = scenario.sensors
+        # one ground-vegetation layer for the LiDAR and the render terrain (0.1-1.2 s and up to 0.2 GB each)
+        vegetation = GroundVegetation.of_world(world) if s.lidar.ground_vegetation else None
+        self.scene: Scene = build_scene(
+            world, scenario.drive.season, scenario.drive.time_of_day, scene_cfg, vegetation=vegetation)
+        self.model = self.scene.physics_model
         self._lidar_period = 1.0 / s.lidar.rate_hz
         self._imu_period = 1.0 / s.imu.rate_hz
         k = int(np.ceil(self._imu_period / self.cfg.max_physics_dt_s - 1e-9))
@@ -99,7 +103,7 @@ class Simulation:
         self.follower = RouteFollower(
             world.route_xy_map_m, scenario.drive.speed_m_s, g.wheelbase_m, g.rear_axle_x_m, g.max_steer_rad
         )
-        self.lidar = LidarSensor(world, s.lidar, lidar_pose_base(s.lidar))
+        self.lidar = LidarSensor(world, s.lidar, lidar_pose_base(s.lidar), vegetation=vegetation)
         self.gnss = GnssModel(s.gnss, s.gnss_outages, world.geo)
         self.cameras = None
         if s.cameras_enabled:

@@ -428,9 +428,17 @@ def _add_terrain_window(spec: mujoco.MjSpec, world: World, cfg: SceneConfig) -> 
 
 
 def build_scene(
-    world: World, season: Season, time_of_day: TimeOfDay, cfg: SceneConfig | None = None
+    world: World,
+    season: Season,
+    time_of_day: TimeOfDay,
+    cfg: SceneConfig | None = None,
+    vegetation: GroundVegetation | None = None,
 ) -> Scene:
     """Build and compile the MuJoCo scene of a World for one drive season and time of day.
+
+    vegetation: the ground-vegetation layer whose top the render terrain shows when
+    `sensors.lidar.ground_vegetation` is on (None: built from the world's land cover; pass the LiDAR's to
+    build it once).
 
     The UGV (sim/ugv/ugv.xml) is placed at the map origin; the simulation puts it on the route start.
     Raises ValueError if the world is too small for the physics window or the route leaves the world.
@@ -535,7 +543,9 @@ def build_scene(
         need[:] = False
     sw, centers = sw[need], centers[need]
     # with the LiDAR's ground-vegetation layer on, the cameras see its top, as the LiDAR does (ground_cover.py)
-    canopy = GroundVegetation.of_world(world) if len(sw) and sensors.lidar.ground_vegetation else None
+    canopy = None
+    if len(sw) and sensors.lidar.ground_vegetation:
+        canopy = vegetation if vegetation is not None else GroundVegetation.of_world(world)
     tpx = int(round(S / cfg.texture_m_per_px))
     mpx = TEXTURE_MARGIN_PX
     tex_px = tpx + 2 * mpx  # each tile's texture: the tile plus a margin (see _tile_mesh)
