@@ -5,8 +5,8 @@ Simulates a scene with cameras (the default: 128x1024 LiDAR, 3 RGB + 3 IR camera
 frames to BevBuilder with the true poses. Reported: ms per frame (wall and process CPU, mean and p95, after
 the first frame which loads numba's cache), observed fraction of the 500x500 image, and the oracle measure the
 tests use (sim.world.appearance.bev_ground_correlation: Pearson correlation of luminance between BEV pixels and
-the drive-time ground render over observed pixels away from objects),
-at the true alignment and with a 1 m shift as a control.
+the drive-time ground render over observed pixels away from objects), at the true alignment and with a 1 m
+shift as a control.
 
     python benchmarks/bench_bev.py                    # default scene, 60 frames
     python benchmarks/bench_bev.py --frames 200 --night
@@ -77,7 +77,6 @@ def main() -> None:
           f"{np.percentile(wall[1:], 95):.1f} | {np.mean(cpu[1:]):.1f} | {np.percentile(cpu[1:], 95):.1f} | "
           f"{bev.observed.mean():.3f} | {r0:.3f} | {r1:.3f} | {n}")
     if args.save_dir:
-
         tag = f"{sc.name}_{sc.drive.season.value}_{'ir' if args.night else 'rgb'}"
         save_bev_png(bev, args.save_dir / f"bev_{tag}.png")
         canvas = MapCanvas.around(np.array([bev.center_odom.x_m, bev.center_odom.y_m]), 500, 0.2)
