@@ -1,10 +1,16 @@
-"""Realism ablation: what each field-grade sensor effect (sim/realism/, scenes/README.md) does to the odometry.
+"""Realism ablation: what each field-grade effect (sim/realism/, scenes/README.md) does, one row per effect.
 
-Rows: the ideal profile; each group of effects alone (calibration, clocks, IMU) on the ideal profile; all of
-them together (the field profile); and each single key at its field default on the ideal profile. Per row and
-odometry (kiss-icp alone, and the LIO with the IMU; cameras off): KITTI drift (% of distance), ATE and final
-position error, measured by benchmarks/bench_odometry.py's code. The camera group is left out: with the cameras
-off it changes nothing the odometry sees (its effects reach the BEV and the localizers: later work).
+Two stages (--stage):
+- `odometry` (default): the sensor effects on the odometry. Rows: the ideal profile; each group of effects alone
+  (calibration, clocks, IMU) on the ideal profile; all of them together (the field profile); and each single key at
+  its field default on the ideal profile. Per row and odometry (kiss-icp alone, and the LIO with the IMU; cameras
+  off): KITTI drift (% of distance), ATE and final position error, measured by benchmarks/bench_odometry.py's code.
+  The camera group is left out (with the cameras off it changes nothing the odometry sees), and so are the map
+  sections (pinned off in every row, so every row drives the same world).
+- `localization`: the prior map's and route's effects (issue 13) on SimiMapPose and ColorMapPose (and the odometry
+  they share). Rows: ideal; each map effect alone on the ideal profile (satellite, georegistration, route, wander,
+  world_change); all map effects on ideal sensors (map); the field sensors with the ideal map (sensors); the field
+  profile (field). Per row and method: ATE, LPE, p95, fraction within 5 m, diverged.
 
 Resumable: each row is one JSON file in --out; rows already there are skipped, so a stopped run goes on where it
 stopped. The table is printed from every row file in --out.
@@ -12,6 +18,7 @@ stopped. The table is printed from every row file in --out.
     python benchmarks/bench_realism.py --out results/realism                     # paper_5km, hours
     python benchmarks/bench_realism.py --out /tmp/r --max-duration 20            # a short check
     python benchmarks/bench_realism.py --out /tmp/r --rows ideal,field            # some rows only
+    python benchmarks/bench_realism.py --stage localization --scene default --max-duration 60 --out results/map_realism
 """
 
 from __future__ import annotations
@@ -55,17 +62,54 @@ def ablation_rows() -> dict[str, dict]:
     return rows
 
 
+MAP_SECTIONS = ("satellite", "georegistration", "route", "world_change")
+MAP_OFF = {f"realism.{m}.enabled": False for m in MAP_SECTIONS} | {"realism.route.wander_enabled": False}
+MAP_EFFECTS = {"satellite": "realism.satellite.enabled", "georegistration": "realism.georegistration.enabled",
+               "route": "realism.route.enabled", "wander": "realism.route.wander_enabled",
+               "world_change": "realism.world_change.enabled"}
+LOCALIZATION_METHODS = ("simimappose", "colormappose")
+
+
+def localization_rows() -> dict[str, dict]:
+    """Row name -> dotted scenario overrides of the localization stage, in table order."""
+    ideal = {"realism.profile": "ideal"}
+    rows: dict[str, dict] = {"ideal": ideal}
+    rows |= {name: ideal | {key: True} for name, key in MAP_EFFECTS.items()}
+    rows["map"] = ideal | {key: True for key in MAP_EFFECTS.values()}
+    rows["sensors"] = {"realism.profile": "field"} | MAP_OFF
+    rows["field"] = {"realism.profile": "field"}
+    return rows
+
+
+def localization_row(scenario, seed: int | None, out: Path) -> list[dict]:
+    """Simulate and localize one row's scenario; returns one dict of metrics per method (odometry included)."""
+    from testbed.experiment import Experiment
+    from testbed.sources import SimulatedSource
+
+    if seed is not None:
+        scenario = scenario.with_overrides(seed=seed)
+    source = SimulatedSource(scenario)
+    result = Experiment(source, [*LOCALIZATION_METHODS, "odometry"], out).run()
+    keys = ("distance_m", "frames", "ate_m", "lpe_m", "p95_error_m", "max_error_m", "within_3m", "within_5m",
+            "diverged")
+    rows = [{"mode": r.method, "scene": scenario.name} | {k: getattr(r.metrics, k) for k in keys}
+            for r in result.results]
+    rows[0]["prior_errors"] = source.describe()["prior_errors"]
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, required=True, help="folder of the row files (created; resumed)")
     ap.add_argument("--scene", default="paper_5km")
     ap.add_argument("--max-duration", type=float, default=None, help="drive.max_duration_s (s) of every row")
     ap.add_argument("--seed", type=int, default=None)
-    ap.add_argument("--modes", default="kiss,lio")
+    ap.add_argument("--stage", choices=("odometry", "localization"), default="odometry")
+    ap.add_argument("--modes", default="kiss,lio", help="odometry stage: the odometries to run")
     ap.add_argument("--rows", default=None, help="comma-separated row names (default: all; see --list)")
     ap.add_argument("--list", action="store_true", help="print the row names and their overrides, and stop")
     args = ap.parse_args()
-    rows = ablation_rows()
+    rows = ablation_rows() if args.stage == "odometry" else localization_rows()
     if args.list:
         for name, over in rows.items():
             print(name, over)
@@ -78,7 +122,9 @@ def main() -> None:
     from sim.scenario import load_scenario
     from sim.world.generate import generate_world
 
-    base = load_scenario(args.scene).with_overrides(**{"sensors.cameras_enabled": False})
+    base = load_scenario(args.scene)
+    if args.stage == "odometry":  # one world for every row: the map effects off (they would change the drive)
+        base = base.with_overrides(**{"sensors.cameras_enabled": False}, **MAP_OFF)
     if args.max_duration is not None:
         base = base.with_overrides(**{"drive.max_duration_s": args.max_duration})
     world = None
@@ -91,23 +137,52 @@ def main() -> None:
                 sys.exit(f"{path} was measured with (scene, max_duration_s, seed) = {setting}, not "
                          f"{(args.scene, args.max_duration, args.seed)}: use another --out")
             continue
-        if world is None:  # the world does not depend on the realism profile: build it once
-            world = generate_world(base)
         sc = base.with_overrides(**rows[name])
         t0 = time.perf_counter()
-        result = run_scenario(sc, args.modes.split(","), None, args.seed, scene=args.scene, world=world)
+        if args.stage == "localization":
+            result = localization_row(sc, args.seed, args.out / name)
+        else:
+            if world is None:  # with the map effects off the world does not depend on the profile: build it once
+                world = generate_world(base)
+            result = run_scenario(sc, args.modes.split(","), None, args.seed, scene=args.scene, world=world)
         record = {"row": name, "overrides": rows[name], "max_duration_s": args.max_duration, "seed": args.seed,
                   "wall_s": round(time.perf_counter() - t0, 1), "results": result}
         tmp = path.with_suffix(".tmp")
         tmp.write_text(json.dumps(record, indent=2))
         tmp.replace(path)  # a row file is whole or absent
         print(f"{name}: done in {record['wall_s']} s", file=sys.stderr)
-    print_table(args.out, list(rows))
+    (print_table if args.stage == "odometry" else print_localization_table)(args.out, list(rows))
+
+
+def _records(out: Path, order: list[str]) -> tuple[dict[str, dict], list[str]]:
+    records = {p.stem: json.loads(p.read_text()) for p in out.glob("*.json")}
+    return records, [n for n in order if n in records] + sorted(set(records) - set(order))
+
+
+def print_localization_table(out: Path, order: list[str]) -> None:
+    records, names = _records(out, order)
+    if not names:
+        print("no rows yet")
+        return
+    r0 = records[names[0]]["results"][0]
+    print(f"map-realism ablation: {r0['scene']}, {r0['frames']} frames, {r0['distance_m']:.0f} m; "
+          f"{os.cpu_count()} cores")
+    methods = [*LOCALIZATION_METHODS, "odometry"]
+    print(" | ".join(["row"] + [f"{m} ATE / LPE / p95 m, within 5 m" for m in methods] + ["prior errors m"]))
+    for n in names:
+        by = {r["mode"]: r for r in records[n]["results"]}
+        cells = [n]
+        for m in methods:
+            r = by.get(m)
+            cells.append("-" if r is None else f"{r['ate_m']:.2f} / {r['lpe_m']:.2f} / {r['p95_error_m']:.2f}, "
+                         f"{r['within_5m']:.2f}{' diverged' if r['diverged'] else ''}")
+        pe = records[n]["results"][0].get("prior_errors", {})
+        cells.append(", ".join(f"{k.removesuffix('_m')} {v:.2f}" for k, v in pe.items()))
+        print(" | ".join(cells))
 
 
 def print_table(out: Path, order: list[str]) -> None:
-    records = {p.stem: json.loads(p.read_text()) for p in out.glob("*.json")}
-    names = [n for n in order if n in records] + sorted(set(records) - set(order))
+    records, names = _records(out, order)
     if not names:
         print("no rows yet")
         return

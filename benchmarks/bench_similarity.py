@@ -36,6 +36,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco (the
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from sim.realism.georegistration import warp_raster  # noqa: E402
+from sim.realism.satellite import map_displacement  # noqa: E402
 from sim.scenario import Season, TimeOfDay, load_scenario  # noqa: E402
 from sim.world.appearance import render_ground  # noqa: E402
 from sim.world.generate import generate_world  # noqa: E402
@@ -162,12 +164,23 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def satellite_truth(world, canvas: MapCanvas) -> np.ndarray:
+    """(H,W) bool: the trails the satellite image shows, where it shows them: those of the capture-time world
+    (world.at_capture(), before any world change), moved by the map's georegistration field when it has one."""
+    truth = trail_mask(world.at_capture(), canvas)
+    mr = world.scenario.realism.map_realism
+    if mr.georegistration.enabled and not world.scenario.satellite.geotiff_path:
+        moved = warp_raster(GeoRaster(truth.astype(np.uint8) * 255, canvas, world.geo), map_displacement(world, mr))
+        truth = moved.pixels >= 128
+    return truth
+
+
 def _satellite_section(args, world, sat_cfg, extractor) -> tuple[dict, GeoRaster, GeoRaster]:
     """The global satellite road-similarity map scored over the route corridor: (its results, the satellite
     map, the similarity map)."""
     from simimap.similarity.satmap import compute_satellite_similarity
 
-    route = world.route_xy_map_m
+    route = world.prior_route_xy_map_m  # the localizer's route (digitised from the map in the field profile)
     route_len_km = float(np.linalg.norm(np.diff(route, axis=0), axis=1).sum()) / 1000
     t0 = time.perf_counter()
     sat = satellite_map(world)
@@ -175,7 +188,7 @@ def _satellite_section(args, world, sat_cfg, extractor) -> tuple[dict, GeoRaster
     t0, c0 = time.perf_counter(), time.process_time()
     sat_sim = GeoRaster(compute_satellite_similarity(sat, route, sat_cfg, extractor), sat.canvas, sat.geo)
     t_sat, cpu_sat = time.perf_counter() - t0, time.process_time() - c0
-    sat_truth = trail_mask(world, sat.canvas)
+    sat_truth = satellite_truth(world, sat.canvas)
     corridor = _corridor(sat.canvas, route, args.corridor_m)
     route_px_sat = polyline_pixels(sat.canvas.map_to_px(route), 0.6 / sat.canvas.m_per_px)
     sat_road_rgb_global = _mean_colour_at(sat.pixels, route_px_sat)

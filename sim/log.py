@@ -60,6 +60,7 @@ def record_log(scenario: Scenario, out: Path, progress: bool = False, overwrite:
     from simimap.prior import prior_attachments
 
     drive = SimulatedDrive.start(scenario, progress)
-    attachments = prior_attachments(satellite_map(drive.world), drive.world.route_xy_map_m)
+    # the prior a localizer gets: the (field-grade) satellite map and the route as planned on it, not the trail
+    attachments = prior_attachments(satellite_map(drive.world), drive.world.prior_route_xy_map_m)
     return write_log(out, drive.simulation.rig, drive.frames(), drive.metadata(), overwrite=overwrite,
                      attachments=attachments)

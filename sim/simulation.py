@@ -29,6 +29,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from sim.control import FollowerOutput, RouteFollower
 from sim.realism.calibration import set_camera_mounts
+from sim.realism.route import follower_offsets
 from sim.realism.sensors import FieldSensors
 from sim.scenario import Scenario
 from sim.ugv import constants as C
@@ -105,8 +106,10 @@ class Simulation:
         self.data = mujoco.MjData(self.model)
         self.drive = UgvDrive(self.model)
         g = self.drive.geometry
+        # the driver follows the real trail (never the localizer's prior route), wandering across it in the field
         self.follower = RouteFollower(
-            world.route_xy_map_m, scenario.drive.speed_m_s, g.wheelbase_m, g.rear_axle_x_m, g.max_steer_rad
+            world.route_xy_map_m, scenario.drive.speed_m_s, g.wheelbase_m, g.rear_axle_x_m, g.max_steer_rad,
+            lateral_offset_m=follower_offsets(world.route_xy_map_m, scenario.realism.map_realism, scenario.seed),
         )
         # realism hook: the vehicle's calibration residuals and IMU systematics (sim.realism)
         self.realism = FieldSensors(scenario.realism, s.lidar.beams, C.CAMERAS, self._imu_period, self._seed)

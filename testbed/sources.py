@@ -133,7 +133,8 @@ class SimulatedSource:
     def map_prior(self) -> tuple[GeoRaster, np.ndarray]:
         from sim.world.orthophoto import satellite_map
 
-        return satellite_map(self.world), self.world.route_xy_map_m
+        # the planned route (digitised from the map in the field profile), never the trail the vehicle drives
+        return satellite_map(self.world), self.world.prior_route_xy_map_m
 
     def expected_frames(self) -> int:
         """The route's drive time at the scenario's speed (capped by its max duration), in LiDAR frames."""
@@ -157,10 +158,14 @@ class SimulatedSource:
             yield frame
 
     def describe(self) -> dict[str, Any]:
-        """The scenario, its [realism] with every effect's value in force (the profile's where a key was left out)."""
+        """The scenario, its [realism] with every effect's value in force (the profile's where a key was left out),
+        how the world changed since the map was captured and how far the prior (map and route) lies from the truth."""
+        from sim.realism.route import prior_errors
+
         scenario = self.scenario.model_dump(mode="json")
         scenario["realism"] = self.scenario.realism.resolved().model_dump(mode="json")
-        return {"scenario": scenario}
+        return {"scenario": scenario, "world_changes": [c.describe() for c in self.world.changes],
+                "prior_errors": prior_errors(self.world)}
 
     def simulation_info(self, record: RunRecord, prior_wall_s: float) -> SimulationInfo:
         sim_wall_s = self._sim_wall_s

@@ -56,8 +56,9 @@ def test_geotiff_reads_back_as_the_localizers_prior(exported):
 def test_route_geojson_holds_the_planned_route(exported):
     world, out = exported
     route = read_route_geojson(out / "route.geojson", world.geo)
-    assert route.shape == world.route_xy_map_m.shape
-    assert np.abs(route - world.route_xy_map_m).max() < 1e-6  # lon/lat at full precision
+    # the localizer's route (digitised from the map in the field profile), not the trail
+    assert route.shape == world.prior_route_xy_map_m.shape
+    assert np.abs(route - world.prior_route_xy_map_m).max() < 1e-6  # lon/lat at full precision
     kinds = [f["properties"]["kind"] for f in json.loads((out / "route.geojson").read_text())["features"]]
     assert kinds.count("planned_route") == 1 and "start" in kinds and "goal" in kinds
 

@@ -52,7 +52,9 @@ SMOKE_SATELLITE_SHA256 = "b71c2fbaf2e9583caa3bc26dac376bca2956543a5a708ec7f525f0
 
 @pytest.fixture(scope="module")
 def smoke():
-    return generate_world(load_scenario("smoke"))
+    """The smoke world in the ideal profile: today's exact map and route (the field effects are switched on by
+    the tests, one at a time)."""
+    return generate_world(load_scenario("smoke").with_overrides(**{"realism.profile": "ideal"}))
 
 
 def _sha(a: np.ndarray) -> str:
@@ -74,6 +76,42 @@ def test_ideal_map_realism_changes_nothing(smoke):
     np.testing.assert_array_equal(w.objects.xy_map_m, smoke.objects.xy_map_m)
     assert _sha(satellite_map(w, ideal).pixels) == SMOKE_SATELLITE_SHA256
     assert follower_offsets(smoke.route_xy_map_m, ideal, smoke.scenario.seed) is None
+
+
+# ---- the scenario's [realism] profile decides ---------------------------------------------------------------
+
+
+def test_field_profile_scenario_gets_the_field_map_and_route(smoke):
+    field = load_scenario("smoke")  # packaged scenes are in the field profile
+    assert field.realism.map_realism == MapRealismConfig.field()
+    w = generate_world(field)
+    assert w.capture_trails is not None and w.planned_route_xy_map_m is not None and w.changes
+    assert w.planned_route_xy_map_m.shape[1] == 2
+    assert np.abs(w.prior_route_xy_map_m[0] - w.route_xy_map_m[0]).max() > 0.0
+    ideal_pixels = satellite_map(smoke).pixels
+    pixels = satellite_map(w).pixels
+    assert pixels.shape == ideal_pixels.shape and not np.array_equal(pixels, ideal_pixels)
+    np.testing.assert_array_equal(pixels, satellite_map(w, MapRealismConfig.field()).pixels)
+    assert follower_offsets(w.route_xy_map_m, field.realism.map_realism, field.seed) is not None
+
+
+def test_one_key_switches_one_map_effect(smoke):
+    # field with the satellite and georegistration off: the image is today's exact one (the map shows the world
+    # at capture, before the world changed), the route is still digitised and the world still changed
+    off = load_scenario("smoke").with_overrides(
+        **{"realism.satellite.enabled": False, "realism.georegistration.enabled": False})
+    w = generate_world(off)
+    assert w.planned_route_xy_map_m is not None and w.capture_trails is not None
+    assert _sha(satellite_map(w).pixels) == SMOKE_SATELLITE_SHA256
+    # ideal plus the route alone: only the route changes, the world is today's
+    route_only = smoke.scenario.with_overrides(**{"realism.route.enabled": True})
+    mr = route_only.realism.map_realism
+    assert mr.route.enabled and not (mr.satellite.enabled or mr.georegistration.enabled or mr.world_change.enabled)
+    assert not mr.route.wander_enabled
+    w = generate_world(route_only)
+    assert w.capture_trails is None and w.planned_route_xy_map_m is not None
+    assert _sha(satellite_map(w).pixels) == SMOKE_SATELLITE_SHA256
+    assert not route_only.realism.is_ideal and smoke.scenario.realism.is_ideal
 
 
 # ---- georegistration ---------------------------------------------------------------------------------------

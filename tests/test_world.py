@@ -26,7 +26,9 @@ def smoke():
 
 @pytest.fixture(scope="module")
 def default():
-    return generate_world(load_scenario("default"))
+    # the generator's own world: no map-realism change since capture (edge growth narrows the drive-time trails;
+    # tests/test_map_realism.py covers those effects)
+    return generate_world(load_scenario("default").with_overrides(**{"realism.world_change.enabled": False}))
 
 
 def _arrays(w):

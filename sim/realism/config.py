@@ -6,8 +6,10 @@ scenes/README.md under "field", 0 = off under "ideal"); set, it overrides the pr
 one off. `RealismConfig.resolved()` gives the values in force. Units are in the key names; bad values (a
 negative std, an offset over 1 s) are one-line ScenarioErrors naming the key (sim.scenario formats them).
 
-Sections reserved for later work (issue 12 items 4-5, issue 13) are listed at the end: they exist so the
-schema has their place, and accept no keys yet.
+The prior map's and route's sections (satellite, georegistration, route, world_change) are defined in
+sim/realism/map_config.py; their `enabled` switches follow the same rule (left out: on under field, off under
+ideal). Sections reserved for later work (issue 12 items 4-5) are listed at the end: they exist so the schema
+has their place, and accept no keys yet.
 """
 
 from __future__ import annotations
@@ -16,6 +18,14 @@ import enum
 from typing import Annotated, ClassVar
 
 from pydantic import BaseModel, ConfigDict, Field
+
+from sim.realism.map_config import (
+    GeoregistrationConfig,
+    MapRealismConfig,
+    RouteRealismConfig,
+    SatelliteRealismConfig,
+    WorldChangeConfig,
+)
 
 
 class Profile(str, enum.Enum):
@@ -149,45 +159,40 @@ class WindEffects(_Reserved):
     """Later (issue 12 item 5): crowns and bushes sway at a height-dependent frequency (Jackson et al. 2021)."""
 
 
-class SatelliteEffects(_Reserved):
-    """Later (issue 13 item 1): another sensor's texture and resolution, compression, relief displacement,
-    another sun."""
-
-
-class GeoregistrationEffects(_Reserved):
-    """Later (issue 13 item 2): a global offset plus a smooth warp of the map, 1-2 m RMS by default."""
-
-
-class WorldChangeEffects(_Reserved):
-    """Later (issue 13 item 3): faded or new trails, overgrown edges, puddles between capture and drive."""
-
-
-class RouteEffects(_Reserved):
-    """Later (issue 13 item 4): a route digitised from the satellite image; the vehicle wanders on the trail."""
-
-
 class RealismConfig(_Model):
     profile: Profile = Profile.FIELD
     calibration: CalibrationEffects = CalibrationEffects()
     clocks: ClockEffects = ClockEffects()
     imu: ImuEffects = ImuEffects()
     camera: CameraEffects = CameraEffects()
+    # the prior map and route (issue 13; sim/realism/map_config.py): each section's `enabled` takes the profile
+    satellite: SatelliteRealismConfig = SatelliteRealismConfig()
+    georegistration: GeoregistrationConfig = GeoregistrationConfig()
+    route: RouteRealismConfig = RouteRealismConfig()
+    world_change: WorldChangeConfig = WorldChangeConfig()
     # reserved (no keys yet)
     lidar_returns: LidarReturnEffects = LidarReturnEffects()
     wind: WindEffects = WindEffects()
-    satellite: SatelliteEffects = SatelliteEffects()
-    georegistration: GeoregistrationEffects = GeoregistrationEffects()
-    world_change: WorldChangeEffects = WorldChangeEffects()
-    route: RouteEffects = RouteEffects()
 
     GROUPS: ClassVar[tuple[str, ...]] = ("calibration", "clocks", "imu", "camera")
+    MAP_SECTIONS: ClassVar[tuple[str, ...]] = ("satellite", "georegistration", "route", "world_change")
 
     def resolved(self) -> RealismConfig:
         """A copy with every effect key set to the value in force (the profile's where it was left out)."""
-        return self.model_copy(update={g: getattr(self, g).resolved(self.profile) for g in self.GROUPS})
+        update = {g: getattr(self, g).resolved(self.profile) for g in self.GROUPS}
+        maps = self.map_realism
+        update.update({s: getattr(maps, s) for s in self.MAP_SECTIONS})
+        return self.model_copy(update=update)
+
+    @property
+    def map_realism(self) -> MapRealismConfig:
+        """The prior map's and route's effects in force (switches resolved by the profile)."""
+        sections = {s: getattr(self, s) for s in self.MAP_SECTIONS}
+        return MapRealismConfig(**sections).resolved(self.profile is Profile.FIELD)
 
     @property
     def is_ideal(self) -> bool:
-        """True when every effect resolves to 0 (the exact testbed)."""
+        """True when every effect resolves to 0 / off (the exact testbed)."""
         r = self.resolved()
-        return all(float(v) == 0.0 for g in self.GROUPS for v in getattr(r, g).model_dump().values())
+        sensors_exact = all(float(v) == 0.0 for g in self.GROUPS for v in getattr(r, g).model_dump().values())
+        return sensors_exact and not self.map_realism.any_enabled

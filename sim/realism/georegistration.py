@@ -20,24 +20,9 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from pydantic import Field
 
-from simimap.config import Config
+from sim.realism.map_config import GeoregistrationConfig
 from simimap.geo import GeoRaster, MapCanvas
-
-
-class GeoregistrationConfig(Config):
-    """[realism.georegistration]: how far the satellite image lies from its claimed georeference."""
-
-    enabled: bool = False
-    # global offset, std per axis (m): 1.0 m per axis = 1.4 m RMS radial, 2.1 m CE90 (WorldView-3 without GCPs:
-    # 3.5 m CE90, i.e. 1.6 m per axis; a modest default, raise it for Google-Earth-grade maps)
-    offset_std_m: float = Field(1.0, ge=0.0, le=50.0)
-    # smooth warp over the map, RMS per axis (m), and its dominant wavelength (m)
-    warp_rms_m: float = Field(0.5, ge=0.0, le=50.0)
-    warp_wavelength_m: float = Field(300.0, ge=20.0, le=20000.0)
-    rotation_std_deg: float = Field(0.0, ge=0.0, le=10.0)  # a global rotation about the canvas centre
-
 
 WARP_MODES = 6  # sinusoidal modes per axis: enough to look random, few enough to stay smooth
 

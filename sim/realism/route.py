@@ -16,43 +16,16 @@ the trail leaves beside the vehicle.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
-from pydantic import Field, model_validator
 from scipy.ndimage import gaussian_filter1d
+from scipy.spatial import cKDTree
 
+from sim.realism.georegistration import Displacement, draw_displacement
+from sim.realism.map_config import MapRealismConfig, RouteRealismConfig, effect_rng
+from sim.world.model import World
 from sim.world.trails import STEP_M, resample_polyline
-from simimap.config import Config
 from simimap.geo import MapCanvas
-
-if TYPE_CHECKING:
-    from sim.realism.georegistration import Displacement
-    from sim.realism.map_config import MapRealismConfig
-
-
-class RouteRealismConfig(Config):
-    """[realism.route]: the digitised planned route (enabled) and the wandering driver (wander_enabled)."""
-
-    enabled: bool = False
-    vertex_spacing_min_m: float = Field(5.0, gt=0.5, le=200.0)
-    vertex_spacing_max_m: float = Field(20.0, gt=0.5, le=200.0)
-    lateral_error_std_m: float = Field(0.8, ge=0.0, le=20.0)  # clicking error, clipped at 3 std
-    lateral_error_correlation_m: float = Field(30.0, gt=0.0, le=2000.0)  # along the route (Gaussian kernel std)
-    wander_enabled: bool = False
-    wander_std_m: float = Field(0.25, ge=0.0, le=5.0)  # the driver's lateral offset from the centreline
-    wander_correlation_m: float = Field(25.0, gt=0.0, le=2000.0)
-    wander_max_m: float = Field(0.5, ge=0.0, le=5.0)  # half the trail's width left beside the vehicle
-
-    @model_validator(mode="after")
-    def _ordered(self) -> RouteRealismConfig:
-        self.require_ordered(("vertex_spacing_min_m", "vertex_spacing_max_m"))
-        return self
-
-    @property
-    def max_lateral_error_m(self) -> float:
-        """The largest offset of a digitised vertex from the (misregistered) centreline: 3 std."""
-        return 3.0 * self.lateral_error_std_m
 
 
 def _arc_length(xy: np.ndarray) -> np.ndarray:
@@ -162,9 +135,6 @@ def planned_route(
     """(M,2) the route the localizer is given: the true centreline as the (misregistered) map shows it, then
     digitised. map_realism: a sim.realism.map_config.MapRealismConfig; seed: the scenario's. The
     georegistration draws are those of the satellite map over sat_canvas (the same field)."""
-    from sim.realism.georegistration import draw_displacement  # noqa: PLC0415
-    from sim.realism.map_config import effect_rng  # noqa: PLC0415 (map_config imports this module)
-
     xy = np.asarray(centerline_xy_m, dtype=np.float64)
     if map_realism.georegistration.enabled:
         d = draw_displacement(sat_canvas, map_realism.georegistration, effect_rng(seed, "georegistration"))
@@ -177,8 +147,24 @@ def follower_offsets(
 ) -> np.ndarray | None:
     """The `lateral_offset_m` argument of sim.control.RouteFollower for this route (N,2) (the true trail) under
     map_realism (a MapRealismConfig) and the scenario seed: None when the driver does not wander."""
-    from sim.realism.map_config import effect_rng  # noqa: PLC0415
-
     if map_realism is None or not map_realism.route.wander_enabled:
         return None
     return wander_offsets(route_xy_map_m, map_realism.route, effect_rng(seed, "wander"))
+
+
+def prior_errors(world: World) -> dict[str, float]:
+    """How far the localizer's prior lies from the truth, for the run's metadata (never given to the localizer):
+    the planned route's distance from the true centreline (RMS and max over its vertices, metres) and, with a
+    georegistration error, the map's displacement along the true route (RMS of its length, metres)."""
+    from sim.world.generate import world_canvas  # noqa: PLC0415 (sim.world.generate imports this module lazily)
+
+    true = world.route_xy_map_m
+    d_route = cKDTree(true).query(world.prior_route_xy_map_m)[0]
+    out = {"route_offset_rms_m": float(np.sqrt(np.mean(d_route**2))), "route_offset_max_m": float(d_route.max())}
+    mr = world.scenario.realism.map_realism
+    if mr.georegistration.enabled and not world.scenario.satellite.geotiff_path:
+        sat = world.scenario.satellite
+        canvas = world_canvas(true, sat.margin_m, sat.m_per_px)
+        d = draw_displacement(canvas, mr.georegistration, effect_rng(world.scenario.seed, "georegistration")).at(true)
+        out["map_offset_rms_m"] = float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
+    return {k: round(v, 3) for k, v in out.items()}

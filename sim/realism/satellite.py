@@ -18,50 +18,17 @@ What differs from the drive-time ground (each a physical cause; sources in scene
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-from pydantic import Field, model_validator
 
 from sim.realism.georegistration import displacement_field, warp_raster
+from sim.realism.map_config import MapRealismConfig, SatelliteRealismConfig, effect_rng
 from sim.world.model import World
 from sim.world.orthophoto import CaptureLook, render_satellite, satellite_canvas
-from simimap.config import Config
 from simimap.geo import GeoRaster
 
-if TYPE_CHECKING:
-    from sim.realism.map_config import MapRealismConfig
-
 SATELLITE_TEXTURE_TAG = "-satellite"  # appended to the fine-texture seeds of the satellite's ground
-
-
-class SatelliteRealismConfig(Config):
-    """[realism.satellite]: how the capture differs from the drive-time view. Each effect can be turned off
-    alone: own_fine_texture = false, pan_gsd_m = 0 (no resampling), jpeg_quality = 0 (lossless),
-    off_nadir_max_deg = 0 (nadir), sun ranges of one value."""
-
-    enabled: bool = False
-    own_fine_texture: bool = True
-    pan_gsd_m: float = Field(0.4, ge=0.0, le=5.0)  # native luminance sample distance (0: none)
-    ms_gsd_m: float = Field(1.6, ge=0.0, le=20.0)  # native colour sample distance (0: as the luminance)
-    jpeg_quality: int = Field(75, ge=0, le=100)  # 0: no compression
-    off_nadir_min_deg: float = Field(5.0, ge=0.0, le=45.0)
-    off_nadir_max_deg: float = Field(25.0, ge=0.0, le=45.0)
-    sun_azimuth_min_deg: float = Field(120.0, ge=0.0, le=360.0)  # clockwise from north
-    sun_azimuth_max_deg: float = Field(240.0, ge=0.0, le=360.0)
-    sun_elevation_min_deg: float = Field(30.0, gt=5.0, le=90.0)
-    sun_elevation_max_deg: float = Field(65.0, gt=5.0, le=90.0)
-
-    @model_validator(mode="after")
-    def _ordered(self) -> SatelliteRealismConfig:
-        self.require_ordered(("off_nadir_min_deg", "off_nadir_max_deg"), ("sun_azimuth_min_deg", "sun_azimuth_max_deg"),
-                             ("sun_elevation_min_deg", "sun_elevation_max_deg"))
-        if 0.0 < self.ms_gsd_m < self.pan_gsd_m:
-            raise ValueError(
-                f"ms_gsd_m ({self.ms_gsd_m}) must be at least pan_gsd_m ({self.pan_gsd_m}): colour is never finer"
-            )
-        return self
 
 
 def draw_capture(cfg: SatelliteRealismConfig, rng: np.random.Generator) -> CaptureLook:
@@ -117,8 +84,6 @@ def field_satellite_map(world: World, map_realism: MapRealismConfig) -> GeoRaste
     seen with its own look, at its native resolution, misregistered by the georegistration field, compressed.
     The GeoRaster claims the true georeference. Draws come from the scenario seed's 'satellite' and
     'georegistration' streams (map_config.effect_rng), so switching one effect does not move another."""
-    from sim.realism.map_config import effect_rng  # noqa: PLC0415 (map_config imports this module)
-
     seed = world.scenario.seed
     cfg = map_realism.satellite
     look = draw_capture(cfg, effect_rng(seed, "satellite")) if cfg.enabled else CaptureLook()
@@ -137,7 +102,5 @@ def field_satellite_map(world: World, map_realism: MapRealismConfig) -> GeoRaste
 
 def map_displacement(world: World, map_realism: MapRealismConfig) -> np.ndarray:
     """(H,W,2) float32 metres: the georegistration field of this world's satellite map over satellite_canvas."""
-    from sim.realism.map_config import effect_rng  # noqa: PLC0415
-
     canvas = satellite_canvas(world)
     return displacement_field(canvas, map_realism.georegistration, effect_rng(world.scenario.seed, "georegistration"))

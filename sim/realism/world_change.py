@@ -21,36 +21,17 @@ import dataclasses
 
 import cv2
 import numpy as np
-from pydantic import Field, model_validator
 from scipy.spatial import cKDTree
 
+from sim.realism.map_config import WorldChangeConfig
 from sim.world.appearance import RUT_CENTER_M
 from sim.world.landcover import _dense
 from sim.world.model import LandCover, Trail, TrailKind, World, WorldChange
 from sim.world.terrain import hills_points
 from sim.world.trails import STEP_M, _side_trails, polyline_length
-from simimap.config import Config
 from simimap.geo import MapCanvas
 
 MIN_TRACK_M = 30.0  # a new track shorter than this (it met an object at once) is not laid
-
-
-class WorldChangeConfig(Config):
-    """[realism.world_change]: how the drive-time world differs from the captured one."""
-
-    enabled: bool = False
-    overgrown_side_trails: int = Field(1, ge=0, le=500)  # side trails on the map, grass at drive time
-    new_tracks: int = Field(1, ge=0, le=500)  # tracks at drive time that the map lacks
-    new_track_width_m: float = Field(2.2, gt=1.0, le=12.0)
-    edge_growth_m: float = Field(0.25, ge=0.0, le=2.0)  # vegetation over each trail edge since capture
-    puddles_per_km: float = Field(4.0, ge=0.0, le=500.0)  # on the route, per km of route
-    puddle_radius_min_m: float = Field(0.3, gt=0.0, le=5.0)
-    puddle_radius_max_m: float = Field(0.9, gt=0.0, le=5.0)
-
-    @model_validator(mode="after")
-    def _ordered(self) -> WorldChangeConfig:
-        self.require_ordered(("puddle_radius_min_m", "puddle_radius_max_m"))
-        return self
 
 
 NEW_TRACK_TRIES = 8  # candidate tracks per wanted track (a candidate may meet an object at once)

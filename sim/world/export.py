@@ -30,7 +30,7 @@ from pyproj import CRS
 from sim.scenario import Season, TimeOfDay
 from sim.world.appearance import render_ground
 from sim.world.model import TrailKind, World
-from sim.world.orthophoto import TILE_PX, render_orthophoto, satellite_canvas, satellite_map
+from sim.world.orthophoto import TILE_PX, is_exact_render, render_orthophoto, satellite_canvas, satellite_map
 from simimap.geo import GeoFrame, MapCanvas
 from simimap.gis import MAP_CANVAS_TAG, MAP_ORIGIN_TAG
 from simimap.types import Modality
@@ -159,9 +159,11 @@ def route_geojson(world: World) -> dict:
                 },
             }
         )
-    # the planned route itself, unrounded (shortest float repr): `simimap localize --route` reads it back
-    route_ll = world.geo.map_to_lonlat(world.route_xy_map_m)
-    seg = np.linalg.norm(np.diff(world.route_xy_map_m, axis=0), axis=1).sum()
+    # the planned route (the localizer's prior: digitised from the map in the field profile, the trail's centreline
+    # in the ideal one), unrounded (shortest float repr): `simimap localize --route` reads it back
+    planned = world.prior_route_xy_map_m
+    route_ll = world.geo.map_to_lonlat(planned)
+    seg = np.linalg.norm(np.diff(planned, axis=0), axis=1).sum()
     feats.append({
         "type": "Feature",
         "geometry": {"type": "LineString", "coordinates": [[float(a), float(b)] for a, b in route_ll]},
@@ -193,14 +195,15 @@ def preview_panels(world: World, center_xy_map_m: np.ndarray | None = None) -> d
     c = preview_place(world) if center_xy_map_m is None else np.asarray(center_xy_map_m)
     n = int(PREVIEW_SIZE_M / PREVIEW_M_PER_PX)
     canvas = MapCanvas.around(c, n, PREVIEW_M_PER_PX)
-    if world.scenario.satellite.geotiff_path:  # the real orthophoto, resampled onto the preview canvas
+    if not is_exact_render(world):  # a real or field-grade orthophoto, resampled onto the preview canvas
         real = satellite_map(world)
         xs, ys = canvas.pixel_centers_map_m()
         cr = real.canvas.map_to_px(np.stack(np.meshgrid(xs, ys), axis=-1)).astype(np.float32)
         panels = {"satellite": cv2.remap(real.pixels, cr[..., 0], cr[..., 1], cv2.INTER_LINEAR)}
     else:
         sat = satellite_canvas(world)
-        view = render_orthophoto(world, MapCanvas.around(c, int(PREVIEW_SIZE_M / sat.m_per_px), sat.m_per_px))
+        view = render_orthophoto(
+            world.at_capture(), MapCanvas.around(c, int(PREVIEW_SIZE_M / sat.m_per_px), sat.m_per_px))
         panels = {"satellite": cv2.resize(view, (n, n), interpolation=cv2.INTER_LINEAR)}
     for s in Season:
         panels[s.value] = render_ground(world, canvas, s, TimeOfDay.DAY, Modality.RGB)
@@ -222,12 +225,14 @@ def _stream_satellite(world: World, out: Path, canvas: MapCanvas, factor: int) -
     `factor` (assembled on the way); returns the paths and that small map."""
     band = (TILE_PX // factor) * factor
     small = np.zeros((math.ceil(canvas.height_px / factor), math.ceil(canvas.width_px / factor), 3), np.uint8)
-    real = satellite_map(world) if world.scenario.satellite.geotiff_path else None  # a real orthophoto
+    # a real or field-grade map is made whole (its effects span the map); the exact one is streamed tile by tile
+    real = None if is_exact_render(world) else satellite_map(world)
+    captured = world.at_capture()
 
     def block(c0: int, r0: int, w: int, h: int) -> np.ndarray:
         if real is not None:
             return real.pixels[r0 : r0 + h, c0 : c0 + w]
-        return render_orthophoto(world, canvas.sub_canvas(c0, r0, w, h))
+        return render_orthophoto(captured, canvas.sub_canvas(c0, r0, w, h))
 
     png = PngStreamWriter(out / "satellite.png", canvas.width_px, canvas.height_px)
     tif = open_geotiff(out / "satellite.tif", canvas, world.geo)
@@ -288,7 +293,7 @@ def export_world(world: World, out_dir: str | Path) -> list[Path]:
     small_canvas = MapCanvas(
         canvas.x_min_m, canvas.y_max_m, canvas.m_per_px * factor, small.shape[1], small.shape[0]
     )
-    pts = np.rint(small_canvas.map_to_px(world.route_xy_map_m) * 16).astype(np.int32).reshape(-1, 1, 2)
+    pts = np.rint(small_canvas.map_to_px(world.prior_route_xy_map_m) * 16).astype(np.int32).reshape(-1, 1, 2)
     lw = max(2, small.shape[1] // 500)
     cv2.polylines(small, [pts], False, (230, 30, 30), lw, cv2.LINE_AA, shift=4)
     for xy, col in ((world.route_xy_map_m[0], (40, 220, 40)), (world.route_xy_map_m[-1], (250, 220, 30))):

@@ -44,7 +44,8 @@ def generate_world(scenario: Scenario, map_realism: MapRealismConfig | None = No
 
     The map frame's origin is the scenario's geo origin; the route starts there. The height grid
     (terrain.grid_m_per_px, north-up) covers the route's bounding box plus satellite.margin_m.
-    map_realism (sim.realism.map_config): None or ideal gives today's world. Its world_change section makes the
+    map_realism (sim.realism.map_config; None: the scenario's, `scenario.realism.map_realism`; ideal: the exact
+    world, drive-time = capture-time and the route is the trail's centreline). Its world_change section makes the
     returned world the drive-time one (world.capture_trails: what the satellite saw; world.changes: the list);
     its route (and georegistration) sections set world.planned_route_xy_map_m, the route the localizer is given
     (digitised from the misregistered map). The world's own draws are untouched (effects have their own
@@ -77,8 +78,7 @@ def generate_world(scenario: Scenario, map_realism: MapRealismConfig | None = No
         objects=_empty_objects(),
     )
     world = dataclasses.replace(world, objects=place_objects(world, rng))
-    if map_realism is not None:
-        world = apply_map_realism(world, map_realism)
+    world = apply_map_realism(world, scenario.realism.map_realism if map_realism is None else map_realism)
     log.info(
         "world %s: %dx%d px height grid, %d objects; trails %.1fs, terrain %.1fs, objects %.1fs",
         scenario.name,

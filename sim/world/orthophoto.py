@@ -281,17 +281,29 @@ def satellite_map(world: World, map_realism: MapRealismConfig | None = None) -> 
     """The localizer's prior: orthophoto (H,W,3) uint8 over satellite_canvas(world), built tile by tile.
 
     It shows the world at capture time (world.at_capture(): trails since overgrown, no new tracks or puddles).
-    map_realism (sim.realism.map_config): None or its ideal value gives today's image; its satellite and
+    map_realism (sim.realism.map_config; None: the scenario's, `scenario.realism.map_realism`): its satellite and
     georegistration sections make it a field-grade product (another sensor and day, misregistered), see
-    sim.realism.satellite.field_satellite_map. With satellite.geotiff_path set, the real orthophoto is read
-    instead (needs the `geotiff` extra) and map_realism does not apply (a real image has its own)."""
+    sim.realism.satellite.field_satellite_map; both off (the ideal profile) give the exact image. With
+    satellite.geotiff_path set, the real orthophoto is read instead (needs the `geotiff` extra) and map_realism
+    does not apply (a real image has its own)."""
     if world.scenario.satellite.geotiff_path:
         return load_geotiff(world, Path(world.scenario.satellite.geotiff_path))
-    if map_realism is not None and (map_realism.satellite.enabled or map_realism.georegistration.enabled):
+    if map_realism is None:
+        map_realism = world.scenario.realism.map_realism
+    if not is_exact_render(world, map_realism):
         from sim.realism.satellite import field_satellite_map  # noqa: PLC0415 (sim.realism imports this module)
 
         return field_satellite_map(world, map_realism)
     return render_satellite(world.at_capture(), IDEAL_LOOK)
+
+
+def is_exact_render(world: World, map_realism: MapRealismConfig | None = None) -> bool:
+    """True when satellite_map(world, map_realism) is the plain render of world.at_capture() (no GeoTIFF, no
+    field-grade satellite or georegistration effect), so that an exporter may stream it tile by tile."""
+    if world.scenario.satellite.geotiff_path:
+        return False
+    mr = world.scenario.realism.map_realism if map_realism is None else map_realism
+    return not (mr.satellite.enabled or mr.georegistration.enabled)
 
 
 def render_satellite(world: World, look: CaptureLook) -> GeoRaster:
