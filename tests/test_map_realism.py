@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -477,3 +478,20 @@ def test_field_look_tiles_match_the_whole(smoke):
     ).astype(int)
     diff = np.abs(whole - tiled)
     assert diff.max() <= 2 and (diff == 0).mean() > 0.999
+
+
+def test_simulated_source_gives_the_localizer_the_planned_route_not_the_trail(tmp_path):
+    from testbed.sources import SimulatedSource
+
+    scenario_file = tmp_path / "s.toml"
+    smoke_toml = (Path(__file__).resolve().parents[1] / "scenes" / "smoke.toml").read_text()
+    scenario_file.write_text(smoke_toml + "\n[realism.georegistration]\nenabled = false\n")
+    source = SimulatedSource(load_scenario(scenario_file))
+    sat, route = source.map_prior()
+    world = source.world
+    np.testing.assert_array_equal(route, world.prior_route_xy_map_m)
+    d = cKDTree(world.route_xy_map_m).query(route)[0]
+    # digitised by hand: off the centreline, but within the clicking error (3 std) plus the chord's sagitta
+    assert 0.1 < np.sqrt(np.mean(d**2)) and d.max() < world.scenario.realism.map_realism.route.max_lateral_error_m + 0.5
+    assert source.describe()["prior_errors"]["route_offset_max_m"] == pytest.approx(d.max(), abs=1e-3)
+    assert "map_offset_rms_m" not in source.describe()["prior_errors"]  # the map is registered exactly here
