@@ -26,7 +26,7 @@ def _overrides(args: argparse.Namespace):
     from testbed.sources import ScenarioOverrides
 
     return ScenarioOverrides(drive_season=args.drive_season, night=args.night, seed=args.seed,
-                             max_duration_s=args.max_duration)
+                             max_duration_s=args.max_duration, realism=args.realism)
 
 
 def _scenario(args: argparse.Namespace):
@@ -171,6 +171,9 @@ def _scene_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--seed", type=int, help="override the scenario's seed (default: the scenario's)")
     sp.add_argument("--max-duration", type=float,
                     help="stop the drive after this many simulated seconds (default: the scenario's)")
+    sp.add_argument("--realism", choices=("field", "ideal"),
+                    help="override [realism] profile: field-grade sensors and prior map, or the exact testbed "
+                         "(default: the scenario's)")
 
 
 def _out_args(sp: argparse.ArgumentParser, what: str, default: str | None = None) -> None:

@@ -13,7 +13,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError
@@ -80,6 +80,7 @@ class ScenarioOverrides(BaseModel):
     night: bool = False
     seed: int | None = None
     max_duration_s: float | None = None
+    realism: Literal["field", "ideal"] | None = None  # the [realism] profile
 
     def dotted(self) -> dict[str, Any]:
         """The overrides as dotted scenario keys (Scenario.with_overrides)."""
@@ -92,6 +93,8 @@ class ScenarioOverrides(BaseModel):
             out["seed"] = self.seed
         if self.max_duration_s is not None:
             out["drive.max_duration_s"] = self.max_duration_s
+        if self.realism is not None:
+            out["realism.profile"] = self.realism
         return out
 
 

@@ -68,3 +68,16 @@ def test_a_simulated_log_without_its_initial_error_is_an_error(tmp_path):
 def test_start_pose_needs_a_fix_or_truth():
     with pytest.raises(ValueError, match="neither a GNSS fix nor truth"):
         start_pose(Frame(0, 0.0, None, (), ImuSamples.empty(), None), GEO, InitialError.none())
+
+
+def test_realism_override_switches_the_whole_profile():
+    from testbed.cli import build_parser
+    from testbed.sources import ScenarioOverrides, load_scenario
+
+    ideal = load_scenario("smoke", ScenarioOverrides(realism="ideal"))
+    assert ideal.realism.is_ideal and not ideal.sensors.lidar.ground_vegetation
+    assert not load_scenario("smoke").realism.is_ideal
+    args = build_parser().parse_args(["run", "smoke", "--realism", "ideal", "--out", "x"])
+    assert args.realism == "ideal"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run", "smoke", "--realism", "exact", "--out", "x"])
