@@ -30,7 +30,7 @@ from simimap.particle_filter import (
     ParticleFilterConfig,
     health_from_cov,
 )
-from simimap.path_matching import PathMatcher, PathMatchingConfig
+from simimap.path_matching import PathMatcher, PathMatchingConfig, route_fusion_gain
 from simimap.similarity.config import BevSimilarityConfig, SatSimilarityConfig  # torch-free
 from simimap.timing import StageTimer
 from simimap.types import (
@@ -240,6 +240,8 @@ class _MatchingMethod:
                 t_s, pose, trusted=std <= self.cfg.path_matching.max_std_m, odom_pose=self._odom_pose
             )
             if corr is not None:
+                route_std = self.cfg.path_matching.route_error_std_m
+                corr = corr.scaled(route_fusion_gain(cov[:2, :2], corr.t_xy_m, route_std))
                 self.pf.set_particles(corr.apply_to_particles(self.pf.state.particles), self.pf.state.weights)
                 self.path_matcher.apply_to_history(corr)
                 pose, cov = self.pf.estimate()

@@ -17,6 +17,7 @@ overlap by `min_gain` over the uncorrected pose and stays inside the search wind
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 from typing import Literal
@@ -48,6 +49,9 @@ class PathMatchingConfig(Config):
     degenerate_ratio: float = Field(0.15, ge=0.0, le=1.0)
     min_gain: float = Field(0.02, ge=0.0)  # relative overlap increase needed to apply a correction
     gain: float = Field(1.0, gt=0.0, le=1.0)  # fraction of the found correction applied
+    # the planned route's stated lateral accuracy (1 sigma, m): 0 = exact (the paper: the full correction); else
+    # the correction is fused as a measurement of that std with the filter's spread (route_fusion_gain)
+    route_error_std_m: float = Field(0.0, ge=0.0, le=50.0)
     tie_tolerance: float = Field(0.003, ge=0.0)  # shifts scoring within this fraction of the best are ties
     # estimates with a larger 1-sigma position spread restart the window
     max_std_m: float = Field(1.0, gt=0.0)
@@ -86,6 +90,23 @@ class PathCorrection:
 
     def apply_to_pose(self, pose: Pose2) -> Pose2:
         return Pose2.from_array(self.apply_to_particles(pose.as_array()[None])[0])
+
+    def scaled(self, k: float) -> PathCorrection:
+        """The same correction, k times as large (rotation and translation; 0 <= k <= 1)."""
+        return dataclasses.replace(self, dyaw_rad=self.dyaw_rad * k, t_xy_m=self.t_xy_m * k)
+
+
+def route_fusion_gain(cov_xy_m2: np.ndarray, t_xy_m: np.ndarray, route_error_std_m: float) -> float:
+    """The Kalman gain of a path correction read as a position measurement along its own direction: the
+    filter's variance along the correction (cov_xy_m2 (2,2) m^2, its position covariance) over that variance plus
+    the route's (route_error_std_m^2). 1 for an exact route (route_error_std_m = 0) or a zero correction: a
+    confident filter moves little towards a route known to be a metre off, a spread-out one moves most of the way."""
+    n = float(np.hypot(*t_xy_m))
+    if route_error_std_m <= 0.0 or n < 1e-9:
+        return 1.0
+    u = np.asarray(t_xy_m, float) / n
+    var = max(float(u @ np.asarray(cov_xy_m2, float) @ u), 0.0)
+    return var / (var + route_error_std_m**2)
 
 
 def render_polyline(xy_m: np.ndarray, canvas: MapCanvas, width_px: int) -> np.ndarray:

@@ -126,3 +126,27 @@ def test_odometry_shaped_window():
     assert np.hypot(fixed.x_m - truth.x_m, fixed.y_m - truth.y_m) < min(0.5, 0.5 * before)
     with pytest.raises(ValueError, match="odom_pose"):
         PathMatcher(route, cfg).update(0.0, est)
+
+
+def test_route_fusion_gain_weighs_the_filter_against_the_route():
+    from simimap.path_matching import route_fusion_gain
+
+    t = np.array([2.0, 0.0])
+    assert route_fusion_gain(np.diag([0.25, 0.25]), t, 0.0) == 1.0  # an exact route: the full correction
+    # the filter's variance along the correction (x: 0.25 m^2) against the route's 1 m^2: 0.2
+    assert route_fusion_gain(np.diag([0.25, 9.0]), t, 1.0) == pytest.approx(0.25 / 1.25)
+    # a spread-out filter moves most of the way, a confident one hardly
+    assert route_fusion_gain(np.diag([16.0, 0.01]), t, 1.0) > 0.9
+    assert route_fusion_gain(np.diag([1e-3, 16.0]), t, 1.0) < 0.01
+    assert route_fusion_gain(np.diag([1.0, 1.0]), np.zeros(2), 1.0) == 1.0
+
+
+def test_scaled_correction_moves_a_fraction_of_the_way():
+    from simimap.path_matching import PathCorrection
+
+    corr = PathCorrection(0.02, np.array([10.0, 5.0]), np.array([1.0, -2.0]), 0.5, 0.7, False)
+    p = np.array([[12.0, 7.0, 0.3]])
+    full, half = corr.apply_to_particles(p), corr.scaled(0.5).apply_to_particles(p)
+    assert half[0, 2] == pytest.approx(0.3 + 0.01)
+    np.testing.assert_allclose(corr.scaled(0.0).apply_to_particles(p), p)
+    assert np.linalg.norm(half[0, :2] - p[0, :2]) < np.linalg.norm(full[0, :2] - p[0, :2])
