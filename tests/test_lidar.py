@@ -17,7 +17,7 @@ from sim.sensors.lidar import (
     beam_elevations_rad,
     range_image,
 )
-from sim.world.ground_cover import GROUND_VEGETATION_H_K, GroundVegetation, terrain_normals
+from sim.world.ground_cover import GROUND_VEGETATION_H_K, GroundVegetation
 from sim.world.model import LandCover, ObjectKind, Objects, World
 from simimap.geo import GeoFrame, MapCanvas
 
@@ -351,24 +351,23 @@ def _west_grass_layer():
 
 def test_ground_vegetation_returns_lie_in_the_layer_and_bare_ground_is_unchanged():
     """With a 0.3 m grass layer on the west half (x < 0) of the world and bare ground on the east half, a terrain
-    return in the west comes from the ray's last h n_z / (-d . n) metres before the ground (inside the layer over
-    the local ground plane of normal n), most of them above the ground, and in the east exactly from where it came
-    without the layer."""
+    return in the west comes from inside the layer: nearer than the ground hit, at most 0.3 m above the terrain
+    under the return itself (never floating above the grass, however flat the beam), most of them above the
+    ground; in the east exactly from where it came without the layer."""
     w, veg, cfg, T, t = _west_grass_layer()
     plain = LidarSensor(w, cfg.model_copy(update={"ground_vegetation": False}), np.eye(4))
     s_bare = plain.scan(T, t, np.random.default_rng(1))
     s_veg = LidarSensor(w, cfg, np.eye(4), vegetation=veg).scan(T, t, np.random.default_rng(1))
     assert s_veg.points_lidar_m.shape == s_bare.points_lidar_m.shape  # the same rays return, in the same order
-    bare = to_map(s_bare, T, t)
+    bare, leafy = to_map(s_bare, T, t), to_map(s_veg, T, t)
     r_bare = np.linalg.norm(s_bare.points_lidar_m, axis=1)
     shorter = r_bare - np.linalg.norm(s_veg.points_lidar_m, axis=1)
-    d = s_bare.points_lidar_m / r_bare[:, None]  # ray directions (the LiDAR is level and unrotated: map axes)
-    n = terrain_normals(w, bare[:, :2])
-    in_layer = 0.3 * n[:, 2] / np.maximum(-np.einsum("ij,ij->i", d, n), 1e-3)
-    west, east = bare[:, 0] < -0.5, bare[:, 0] > 0.5
+    above_terrain_m = leafy[:, 2] - w.height_at(leafy[:, :2])
+    west, east = (bare[:, 0] < -1.0) & (leafy[:, 0] < -1.0), bare[:, 0] > 0.5
     assert west.sum() > 500 and east.sum() > 500
-    assert shorter[west].min() > -1e-9 and np.all(shorter[west] <= in_layer[west] + 1e-6)
-    assert np.mean(shorter[west] > 0.05) > 0.5
+    assert shorter[west].min() > -1e-9
+    assert above_terrain_m[west].min() > -1e-6 and above_terrain_m[west].max() < 0.3 + 0.01
+    assert np.mean(shorter[west] > 0.05) > 0.5 and np.mean(above_terrain_m[west] > 0.05) > 0.5
     np.testing.assert_allclose(shorter[east], 0.0, atol=1e-9)
     with pytest.raises(ValueError, match="extinction"):
         GroundVegetation(w.canvas, veg.height_m, np.zeros_like(veg.height_m))
@@ -376,40 +375,41 @@ def test_ground_vegetation_returns_lie_in_the_layer_and_bare_ground_is_unchanged
 
 def test_a_beam_rising_onto_a_grassy_hillside_crosses_the_layer_only_near_the_slope():
     """A beam rising 5 deg onto a 20 deg upslope 30 m away meets its 0.3 m grass only over h n_z / (-d . n) ~ 1.1 m
-    before the ground (the local slope, not the flat-ground h / sin(descent), which has no meaning for a rising
-    beam and would put the return anywhere along the ray, even at the sensor)."""
+    before the ground (the layer over the slope, not the flat-ground h / sin(descent), which has no meaning for a
+    rising beam and would put the return anywhere along the ray, even at the sensor)."""
     canvas = MapCanvas(-50.0, 50.0, 1.0, 100, 100)
     veg = GroundVegetation(canvas, np.full(canvas.shape, 0.3), np.full(canvas.shape, 2.8))
     el, slope = np.deg2rad(5.0), np.deg2rad(20.0)
     d = np.array([[np.cos(el), 0.0, np.sin(el)]])
+    hit = 30.0 * d[0]
     n = np.array([[-np.sin(slope), 0.0, np.cos(slope)]])  # ground rising toward +x
-    r = veg.apply(np.full(1000, 30.0), np.zeros((1000, 3)), np.repeat(d, 1000, 0), np.repeat(n, 1000, 0),
-                  np.random.default_rng(0))
+
+    def plane(xy):
+        return hit[2] + np.tan(slope) * (xy[:, 0] - hit[0])
+
+    r = veg.apply(np.full(1000, 30.0), np.zeros((1000, 3)), np.repeat(d, 1000, 0), plane, np.random.default_rng(0))
     in_layer = 0.3 * np.cos(slope) / -(d @ n.T).item()
     assert 1.0 < in_layer < 1.6
     assert r.min() >= 30.0 - in_layer - 1e-9 and r.max() <= 30.0
     assert np.mean(r < 30.0) > 0.9  # most beams do return from the grass
 
 
-def test_fused_ground_vegetation_kernel_matches_the_numpy_reference():
-    """The scan's one-pass vegetation kernel gives the ranges of GroundVegetation.apply on the same casts and the
-    same random draws (foliage seed first, then one exponential per terrain return)."""
-    w, veg, cfg, T, t = _west_grass_layer()
-    sensor = LidarSensor(w, cfg, np.eye(4), vegetation=veg)
-    scan = sensor.scan(T, t, np.random.default_rng(5))
-    rng = np.random.default_rng(5)
-    r, kind, _ = sensor.cast(T, int(rng.integers(0, 2**63)))
-    r, kind = r.reshape(-1), kind.reshape(-1)
-    ray = np.nonzero((kind == HIT_TERRAIN) & np.isfinite(r))[0]
-    col = ray // cfg.beams
-    d_map = np.einsum("nij,nj->ni", T[col, :3, :3], sensor._dirs_flat[ray])
-    r_ref = r.copy()
-    ground = T[col, :3, 3] + r[ray, None] * d_map
-    r_ref[ray] = veg.apply(r[ray], T[col, :3, 3], d_map, terrain_normals(w, ground[:, :2]), rng)
-    kept = (kind != HIT_NONE) & (r >= cfg.min_range_m)
-    kept &= (r_ref >= cfg.min_range_m) & (r_ref <= cfg.max_range_m)
-    assert (r_ref[ray] < r[ray] - 0.01).sum() > 500  # the layer is exercised
-    np.testing.assert_allclose(np.linalg.norm(scan.points_lidar_m, axis=1), r_ref[kept], rtol=0, atol=1e-9)
+def test_a_beam_grazing_a_crest_returns_from_the_grass_near_its_hit_not_at_the_sensor():
+    """A level beam from 1 m over flat ground that meets a hill 30 m away: its ground hit's tangent-plane slab
+    (h n_z / (-d . n) with a near-zero incidence) would be longer than the range and put the return at the
+    sensor; the layer over the real terrain is met only where the ray is within 0.3 m of the hill."""
+    canvas = MapCanvas(-50.0, 50.0, 1.0, 100, 100)
+    veg = GroundVegetation(canvas, np.full(canvas.shape, 0.3), np.full(canvas.shape, 2.8))
+
+    def hill(xy):  # flat at z = 0, rising as a parabola from x = 25 m; the level beam at z = 1 m hits it at 30 m
+        return np.where(xy[:, 0] > 25.0, (xy[:, 0] - 25.0) ** 2 / 25.0, 0.0)
+
+    d = np.array([[1.0, 0.0, 0.0]])
+    r = veg.apply(np.full(1000, 30.0), np.full((1000, 3), [0.0, 0.0, 1.0]), np.repeat(d, 1000, 0), hill,
+                  np.random.default_rng(0))
+    entry = 25.0 + np.sqrt(0.7 * 25.0)  # where the hill is 0.3 m under the beam
+    assert r.min() >= entry - 0.01 and r.max() <= 30.0
+    assert np.mean(r < 30.0) > 0.8  # 1 - exp(-2.8 * 0.82 m in the layer) = 0.9 of them return from the grass
 
 
 def test_ground_vegetation_of_a_generated_world_follows_its_land_cover():

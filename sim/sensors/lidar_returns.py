@@ -6,7 +6,6 @@ layer (`VegetationGrid`).
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import numba
@@ -26,28 +25,48 @@ class VegetationGrid(NamedTuple):
     m_per_px: float
 
 
+# Step along the ray (m) of the march that finds where a beam enters the ground-vegetation layer; the entry is
+# then refined linearly between the last two samples. 0.1 m: well under the layer heights (0.1-0.5 m) and the
+# 1 m cells of the layer, and the march costs ~ path in the layer / step lookups per terrain return.
+LAYER_STEP_M = 0.1
+
+
 @numba.njit(cache=True)
-def ground_normal(x, y, terrain):
-    """Unit upward normal (nx, ny, nz) of the bilinear terrain at map (x, y): central differences of
-    `bilinear_height` half a cell either side (the same heights as World.height_at)."""
-    z, x_min, y_max, m_per_px = terrain
-    h, w = z.shape
-    inv_m = 1.0 / m_per_px
-    e = 0.5 * m_per_px
-    gx = (bilinear_height(x + e, y, z, x_min, y_max, inv_m, h, w)
-          - bilinear_height(x - e, y, z, x_min, y_max, inv_m, h, w)) / (2 * e)
-    gy = (bilinear_height(x, y + e, z, x_min, y_max, inv_m, h, w)
-          - bilinear_height(x, y - e, z, x_min, y_max, inv_m, h, w)) / (2 * e)
-    inv_n = 1.0 / math.sqrt(gx * gx + gy * gy + 1.0)
-    return -gx * inv_n, -gy * inv_n, inv_n
+def _above_layer_top(t, ox, oy, oz, dx, dy, dz, layer, terrain):
+    """Height (m) of the ray point o + t d above the vegetation layer's top there (terrain + layer height,
+    nearest layer cell, 0 outside the layer's canvas)."""
+    z, tx_min, ty_max, t_m = terrain
+    veg_h, _, x_min, y_max, m_per_px = layer
+    H, W = veg_h.shape
+    x, y = ox + t * dx, oy + t * dy
+    col = np.rint((x - x_min) / m_per_px - 0.5)
+    row = np.rint((y_max - y) / m_per_px - 0.5)
+    h = 0.0
+    if 0 <= col < W and 0 <= row < H:
+        h = veg_h[int(row), int(col)]
+    return oz + t * dz - bilinear_height(x, y, z, tx_min, ty_max, 1.0 / t_m, z.shape[0], z.shape[1]) - h
+
+
+@numba.njit(cache=True)
+def layer_entry_range(r, ox, oy, oz, dx, dy, dz, layer, terrain, step):
+    """Range (m) along the ray (origin o, unit direction d, map frame) at which it enters the vegetation layer
+    before its ground hit at range r: marched back from the hit in `step`s over the real terrain and layer
+    heights until the ray is above the layer's top, then refined linearly (0 if it never leaves the layer)."""
+    t_in, f_in = r, _above_layer_top(r, ox, oy, oz, dx, dy, dz, layer, terrain)
+    while t_in > 0.0:
+        t = max(t_in - step, 0.0)
+        f = _above_layer_top(t, ox, oy, oz, dx, dy, dz, layer, terrain)
+        if f >= 0.0:
+            return t + (t_in - t) * f / (f - f_in) if f > f_in else t
+        t_in, f_in = t, f
+    return 0.0
 
 
 @numba.njit(cache=True)
 def vegetation_returns(r, kind, poses, dirs, n_beams, layer, terrain, unit_exp):
     """In place: every finite terrain return r[i] (ray i = column * n_beams + beam, direction dirs[i] in the
-    LiDAR frame) moved into the ground-vegetation layer (VegetationGrid) as GroundVegetation.apply does (same
-    formula, same nearest-cell lookup, the ground normal from the terrain grid), the j-th such ray using
-    unit_exp[j]. One pass, no temporaries (the numpy version: 15 ms per OS1-128 scan)."""
+    LiDAR frame) whose ground hit lies in the ground-vegetation layer (VegetationGrid) moved into the layer as
+    GroundVegetation.apply does (same march, same nearest-cell lookups), the j-th such ray using unit_exp[j]."""
     origins, rots = poses
     veg_h, veg_k, x_min, y_max, m_per_px = layer
     H, W = veg_h.shape
@@ -60,22 +79,20 @@ def vegetation_returns(r, kind, poses, dirs, n_beams, layer, terrain, unit_exp):
         dx = R[0, 0] * dirs[i, 0] + R[0, 1] * dirs[i, 1] + R[0, 2] * dirs[i, 2]
         dy = R[1, 0] * dirs[i, 0] + R[1, 1] * dirs[i, 1] + R[1, 2] * dirs[i, 2]
         dz = R[2, 0] * dirs[i, 0] + R[2, 1] * dirs[i, 1] + R[2, 2] * dirs[i, 2]
-        gx, gy = origins[c, 0] + r[i] * dx, origins[c, 1] + r[i] * dy
+        ox, oy, oz = origins[c, 0], origins[c, 1], origins[c, 2]
+        gx, gy = ox + r[i] * dx, oy + r[i] * dy
         col = np.rint((gx - x_min) / m_per_px - 0.5)
         row = np.rint((y_max - gy) / m_per_px - 0.5)
         e = unit_exp[j]
         j += 1
         if col < 0 or col >= W or row < 0 or row >= H:
             continue
-        h = veg_h[int(row), int(col)]
-        if h <= 0:
+        if veg_h[int(row), int(col)] <= 0:
             continue
-        nx, ny, nz = ground_normal(gx, gy, terrain)
-        incidence = max(-(dx * nx + dy * ny + dz * nz), 1e-3)
-        in_layer = min(h * nz / incidence, r[i])
+        entry = layer_entry_range(r[i], ox, oy, oz, dx, dy, dz, layer, terrain, LAYER_STEP_M)
         depth = e / veg_k[int(row), int(col)]
-        if depth < in_layer:
-            r[i] = r[i] - in_layer + depth
+        if entry + depth < r[i]:
+            r[i] = entry + depth
 
 
 @numba.njit(cache=True)

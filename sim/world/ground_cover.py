@@ -12,6 +12,8 @@ farther along the camera ray, as it would if the cameras saw the bare soil.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from sim.world.landcover import landcover_raster
@@ -30,18 +32,6 @@ GROUND_VEGETATION_H_K = {  # LandCover -> (layer height m, extinction 1/m)
     LandCover.SHRUB: (0.50, 0.5 * 2.1 / 0.50),
     LandCover.FOREST: (0.10, 0.5 * 0.5 / 0.10),
 }
-
-
-def terrain_normals(world: World, xy_map_m: np.ndarray) -> np.ndarray:
-    """(N,3) unit upward normals of the world's bilinear terrain at (N,2) map points: central differences of
-    World.height_at half a grid cell either side (what the LiDAR's kernel computes)."""
-    xy = np.asarray(xy_map_m, dtype=np.float64).reshape(-1, 2)
-    e = 0.5 * world.canvas.m_per_px
-    ex, ey = np.array([e, 0.0]), np.array([0.0, e])
-    gx = (world.height_at(xy + ex) - world.height_at(xy - ex)) / (2 * e)
-    gy = (world.height_at(xy + ey) - world.height_at(xy - ey)) / (2 * e)
-    n = np.stack([-gx, -gy, np.ones_like(gx)], axis=1)
-    return n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
 class GroundVegetation:
@@ -81,20 +71,40 @@ class GroundVegetation:
         return h_m, np.where(inside, self.extinction_per_m[r, c], 1.0).astype(np.float64)
 
     def apply(
-        self, range_m: np.ndarray, origins: np.ndarray, d_map: np.ndarray, normals: np.ndarray,
-        rng: np.random.Generator,
+        self, range_m: np.ndarray, origins: np.ndarray, d_map: np.ndarray,
+        height_at: Callable[[np.ndarray], np.ndarray], rng: np.random.Generator, step_m: float = 0.1,
     ) -> np.ndarray:
         """Ranges (N,) of terrain returns along rays from `origins` (N,3) in directions `d_map` (N,3, unit, map
-        frame) onto ground of unit upward normals `normals` (N,3) -> the ranges with the vegetation layer in
-        front of the ground (see GROUND_VEGETATION_H_K). The layer is h thick vertically over the local ground
-        plane, h * n_z along its normal, so a ray meets it over h * n_z / (-d . n) before the ground: on flat
-        ground h / sin(descent); a beam rising onto a hillside crosses the layer over a short path too (a
-        flat-ground formula would put it in grass for the whole ray). The reference of the LiDAR scan's fused
-        kernel (`sim.sensors.lidar_returns.vegetation_returns`); draws N exponentials from rng."""
-        ground = origins + range_m[:, None] * d_map
-        h, k = self.at(ground[:, :2])
-        incidence = np.maximum(-np.einsum("ij,ij->i", d_map, normals), 1e-3)  # cosine to the ground normal
-        in_layer_m = np.minimum(h * normals[:, 2] / incidence, range_m)  # path from the layer's top to the ground
-        depth_m = rng.standard_exponential(len(range_m)) / np.where(h > 0, k, 1.0)
-        leaf = (h > 0) & (depth_m < in_layer_m)
-        return np.where(leaf, range_m - in_layer_m + depth_m, range_m)
+        frame) over the terrain `height_at` ((M,2) map points -> (M,) m, World.height_at) -> the ranges with the
+        vegetation layer in front of the ground (see GROUND_VEGETATION_H_K), for rays whose ground hit lies in
+        the layer. A ray enters the layer where its height above the terrain, along the ray, first drops under
+        the layer's height there: found by marching back from the ground hit in `step_m` steps until the ray is
+        above the layer's top, refined linearly. (A slab over the hit's tangent plane, h n_z / (-d . n), is wrong
+        for beams nearly parallel to the ground: on undulating terrain they are metres above the real layer
+        over most of that path, and where the path exceeded the range it put the return at the sensor.) The
+        reference of the LiDAR scan's fused kernel (`sim.sensors.lidar_returns.vegetation_returns`); draws N
+        exponentials from rng."""
+        r = np.asarray(range_m, dtype=np.float64)
+        o, d = np.asarray(origins, np.float64), np.asarray(d_map, np.float64)
+
+        def above(t: np.ndarray, i: np.ndarray) -> np.ndarray:
+            p = o[i] + t[:, None] * d[i]
+            return p[:, 2] - height_at(p[:, :2]) - self.at(p[:, :2])[0]
+
+        h, k = self.at(o[:, :2] + r[:, None] * d[:, :2])
+        depth_m = rng.standard_exponential(len(r)) / np.where(h > 0, k, 1.0)
+        entry = np.zeros(len(r))
+        t_in = r.copy()
+        f_in = above(t_in, np.arange(len(r)))
+        todo = np.nonzero(h > 0)[0]
+        while len(todo):
+            t = np.maximum(t_in[todo] - step_m, 0.0)
+            f = above(t, todo)
+            out = f >= 0.0
+            i = todo[out]
+            frac = np.where(f[out] > f_in[i], f[out] / np.where(f[out] > f_in[i], f[out] - f_in[i], 1.0), 0.0)
+            entry[i] = t[out] + (t_in[i] - t[out]) * frac
+            t_in[todo], f_in[todo] = t, f
+            todo = todo[~out & (t > 0.0)]
+        leaf = (h > 0) & (entry + depth_m < r)
+        return np.where(leaf, entry + depth_m, r)
