@@ -14,7 +14,7 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from sim.realism.config import RealismConfig
+from sim.realism.config import Profile, RealismConfig
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
 DEFAULT_SCENE = SCENES_DIR / "default.toml"
@@ -112,8 +112,9 @@ class LidarConfig(_Model):
     dropout: Fraction = 0.02  # fraction of returns lost
     mount_height_m: float = Field(1.9, gt=0.3, le=4.0)  # above the base frame origin
     # the grass / shrub / herb layer over the soil (sim.world.ground_cover): the LiDAR returns from inside it,
-    # the cameras see its top. Off by default: SimiMapPose does not yet localize well on its BEVs (README)
-    ground_vegetation: bool = False
+    # the cameras see its top. None: the realism profile's (Scenario.ground_vegetation: on under "field", since
+    # real off-road ground is rarely bare; off under "ideal"); set: overrides the profile
+    ground_vegetation: bool | None = None
 
 
 class CameraConfig(_Model):
@@ -187,6 +188,14 @@ class Scenario(_Model):
     init: InitConfig = InitConfig()
     # field-grade effects (sim/realism/config.py): profile "field" (default) or "ideal", one key per effect
     realism: RealismConfig = RealismConfig()
+
+    @property
+    def ground_vegetation(self) -> bool:
+        """Whether the ground-vegetation layer is on: `sensors.lidar.ground_vegetation` where set, else the
+        realism profile's (on under "field", off under "ideal"; scenes/README.md). The one place it is resolved:
+        read this, not the key."""
+        key = self.sensors.lidar.ground_vegetation
+        return self.realism.profile is Profile.FIELD if key is None else bool(key)
 
     def with_overrides(self, **dotted: Any) -> Scenario:
         """A copy with dotted keys replaced, validated: with_overrides(**{"drive.season": "winter"})."""

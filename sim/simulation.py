@@ -93,7 +93,9 @@ class Simulation:
             scene_cfg = scene_cfg.model_copy(update={"render_terrain": False})
         s = scenario.sensors
         # one ground-vegetation layer for the LiDAR and the render terrain (0.1-1.2 s and up to 0.2 GB each)
-        vegetation = GroundVegetation.of_world(world) if s.lidar.ground_vegetation else None
+        # the layer is on or off by the realism profile unless the key is set (Scenario.ground_vegetation)
+        lidar_cfg = s.lidar.model_copy(update={"ground_vegetation": scenario.ground_vegetation})
+        vegetation = GroundVegetation.of_world(world) if lidar_cfg.ground_vegetation else None
         self.scene: Scene = build_scene(
             world, scenario.drive.season, scenario.drive.time_of_day, scene_cfg, vegetation=vegetation)
         self.model = self.scene.physics_model
@@ -110,7 +112,7 @@ class Simulation:
         )
         # realism hook: the vehicle's calibration residuals and IMU systematics (sim.realism)
         self.realism = FieldSensors(scenario.realism, s.lidar.beams, C.CAMERAS, self._imu_period, self._seed)
-        self.lidar = LidarSensor(world, s.lidar, lidar_pose_base(s.lidar), vegetation=vegetation,
+        self.lidar = LidarSensor(world, lidar_cfg, lidar_pose_base(s.lidar), vegetation=vegetation,
                                  true_elevations_rad=self.realism.calibration.true_elevations_rad(
                                      beam_elevations_rad(s.lidar)))
         self.gnss = GnssModel(s.gnss, s.gnss_outages, world.geo)

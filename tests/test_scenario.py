@@ -113,3 +113,25 @@ def test_overrides_validate_and_name_unknown_keys():
         sc.with_overrides(**{"drive.seasn": "winter"})
     with pytest.raises(ScenarioError, match="drive.season"):
         sc.with_overrides(**{"drive.season": "spring"})
+
+
+def test_ground_vegetation_follows_the_realism_profile_unless_set():
+    """Left out, `sensors.lidar.ground_vegetation` is on under the field profile and off under ideal; an explicit
+    key wins either way, and switching the profile by an override re-resolves a left-out key."""
+    field = load_scenario("smoke")
+    assert field.sensors.lidar.ground_vegetation is None and field.ground_vegetation is True
+    ideal = field.with_overrides(**{"realism.profile": "ideal"})
+    assert ideal.ground_vegetation is False
+    assert ideal.with_overrides(**{"realism.profile": "field"}).ground_vegetation is True
+    assert field.with_overrides(**{"sensors.lidar.ground_vegetation": False}).ground_vegetation is False
+    assert ideal.with_overrides(**{"sensors.lidar.ground_vegetation": True}).ground_vegetation is True
+
+
+def test_the_simulated_lidar_gets_the_layer_the_profile_resolves():
+    from sim.simulation import Simulation
+
+    sc = load_scenario("smoke").with_overrides(**{"sensors.cameras_enabled": False, "sensors.lidar.beams": 16,
+                                                  "sensors.lidar.azimuth_steps": 128})
+    assert Simulation(sc, seed=0).lidar.vegetation is not None
+    ideal = sc.with_overrides(**{"realism.profile": "ideal"})
+    assert Simulation(ideal, seed=0).lidar.vegetation is None

@@ -60,7 +60,7 @@ def build_scene(
     """Build and compile the MuJoCo scene of a World for one drive season and time of day.
 
     vegetation: the ground-vegetation layer whose top the render terrain shows when
-    `sensors.lidar.ground_vegetation` is on (None: built from the world's land cover; pass the LiDAR's to
+    `Scenario.ground_vegetation` is on (None: built from the world's land cover; pass the LiDAR's to
     build it once).
 
     The UGV (sim/ugv/ugv.xml) is placed at the map origin; the simulation puts it on the route start.
@@ -81,7 +81,7 @@ def build_scene(
     sw, centers = tile_corners(world, cfg)
     # with the LiDAR's ground-vegetation layer on, the cameras see its top, as the LiDAR does (ground_cover.py)
     canopy = None
-    if len(sw) and sensors.lidar.ground_vegetation:
+    if len(sw) and world.scenario.ground_vegetation:
         canopy = vegetation if vegetation is not None else GroundVegetation.of_world(world)
     tile_tex_rgb, tile_tex_ir = tile_textures(world, sw, cfg, season, time_of_day)
     n_slots = int(cfg.texture_slots) if cfg.render_terrain else 0
