@@ -162,6 +162,18 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _map_realism(world):
+    """The field-grade satellite image (another sensor and day, sim.realism.satellite) under the scenario's
+    field profile, today's under ideal; georegistration stays off: the AUC is scored against the true trail
+    mask, and a misplaced map would be scored for where it is, not for what the similarity sees in it."""
+    from sim.realism.config import Profile
+    from sim.realism.map_config import MapRealismConfig
+
+    if world.scenario.realism.profile is not Profile.FIELD:
+        return MapRealismConfig.ideal()
+    return MapRealismConfig.field().model_copy(update={"georegistration": MapRealismConfig().georegistration})
+
+
 def _satellite_section(args, world, sat_cfg, extractor) -> tuple[dict, GeoRaster, GeoRaster]:
     """The global satellite road-similarity map scored over the route corridor: (its results, the satellite
     map, the similarity map)."""
@@ -170,7 +182,7 @@ def _satellite_section(args, world, sat_cfg, extractor) -> tuple[dict, GeoRaster
     route = world.route_xy_map_m
     route_len_km = float(np.linalg.norm(np.diff(route, axis=0), axis=1).sum()) / 1000
     t0 = time.perf_counter()
-    sat = satellite_map(world)
+    sat = satellite_map(world, _map_realism(world))
     t_render = time.perf_counter() - t0
     t0, c0 = time.perf_counter(), time.process_time()
     sat_sim = GeoRaster(compute_satellite_similarity(sat, route, sat_cfg, extractor), sat.canvas, sat.geo)

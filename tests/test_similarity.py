@@ -360,16 +360,25 @@ def test_roc_auc_known_answers():
 
 def test_training_images_from_the_simulator_cover_every_condition():
     pytest.importorskip("sim.world.appearance")
-    from sim.datasets import GROUND_CONDITIONS, DatasetSpec, iter_training_images, training_seeds
+    from sim.datasets import GROUND_CONDITIONS, REAL_BEV_CONDITIONS, DatasetSpec, iter_training_images, training_seeds
     from sim.scenario import load_scenario
 
-    spec = DatasetSpec(seeds=(training_seeds(1)[0],), patches_per_world=2, patch_px=64, route_length_m=60.0)
-    items = list(iter_training_images(load_scenario("smoke"), spec, np.random.default_rng(0)))
+    spec = DatasetSpec(seeds=(training_seeds(1)[0],), patches_per_world=2, patch_px=64, route_length_m=60.0,
+                       real_bev_worlds=1, real_bev_frames=4, real_bev_warmup=3, real_bev_every=5)
+    base = load_scenario("smoke").with_overrides(**{"sensors.camera.width_px": 96, "sensors.camera.height_px": 64,
+                                                    "sensors.lidar.beams": 32, "sensors.lidar.azimuth_steps": 256})
+    items = list(iter_training_images(base, spec, np.random.default_rng(0)))
     names = [n for n, _ in items]
-    assert len(items) == 2 * (1 + len(GROUND_CONDITIONS))
-    assert names.count("satellite") == 2 and "winter-night-ir" in names
+    assert len(items) == 2 * (1 + len(GROUND_CONDITIONS)) + len(REAL_BEV_CONDITIONS)
+    assert names.count("satellite-field") == 2 and "winter-night-ir" in names
     for name, img in items:
+        if name.startswith("real-bev"):
+            pixels, observed = img  # a real BEV comes with its observed mask; unobserved pixels are black
+            assert pixels.shape == (500, 500, 3) and observed.shape == (500, 500) and observed.dtype == bool
+            assert 0.005 < observed.mean() < 1.0 and not pixels[~observed].any()
+            continue
         assert img.shape == (64, 64, 3) and img.dtype == np.uint8
         if name.endswith("-ir"):
             assert (img[..., 0] == img[..., 1]).all()  # thermal grey in 3 channels
+    assert "real-bev-summer-night-ir" in names
     assert min(training_seeds(3)) >= 1000  # never a packaged scene's seed
