@@ -183,7 +183,7 @@ def _satellite_section(args, world, sat_cfg, extractor) -> tuple[dict, GeoRaster
     route = world.prior_route_xy_map_m  # the localizer's route (digitised from the map in the field profile)
     route_len_km = float(np.linalg.norm(np.diff(route, axis=0), axis=1).sum()) / 1000
     t0 = time.perf_counter()
-    sat = satellite_map(world)
+    sat = satellite_map(world)  # the scenario's: field-grade (misregistered too) under the field profile
     t_render = time.perf_counter() - t0
     t0, c0 = time.perf_counter(), time.process_time()
     sat_sim = GeoRaster(compute_satellite_similarity(sat, route, sat_cfg, extractor), sat.canvas, sat.geo)

@@ -75,8 +75,9 @@ def test_realism_override_switches_the_whole_profile():
     from testbed.sources import ScenarioOverrides, load_scenario
 
     ideal = load_scenario("smoke", ScenarioOverrides(realism="ideal"))
-    assert ideal.realism.is_ideal and not ideal.sensors.lidar.ground_vegetation
-    assert not load_scenario("smoke").realism.is_ideal
+    assert ideal.realism.is_ideal and ideal.ground_vegetation is False
+    field = load_scenario("smoke")
+    assert not field.realism.is_ideal and field.ground_vegetation is True
     args = build_parser().parse_args(["run", "smoke", "--realism", "ideal", "--out", "x"])
     assert args.realism == "ideal"
     with pytest.raises(SystemExit):
