@@ -8,6 +8,7 @@ with units, in scenes/README.md.
 from __future__ import annotations
 
 import enum
+import math
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any
@@ -36,10 +37,15 @@ class TimeOfDay(str, enum.Enum):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, use_enum_values=False)
+    model_config = ConfigDict(extra="forbid", frozen=True, use_enum_values=False, allow_inf_nan=False)
 
 
 Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
+
+# What the LiDAR-inertial odometry needs of a scan (simimap.odometry; a test checks these agree): at least
+# ODOMETRY_MIN_POINTS finite returns between ODOMETRY_MIN_RANGE_M (its own vehicle) and the LiDAR's max range
+ODOMETRY_MIN_POINTS = 300
+ODOMETRY_MIN_RANGE_M = 2.0
 
 
 class GeoConfig(_Model):
@@ -115,6 +121,28 @@ class LidarConfig(_Model):
     # the cameras see its top. Off by default: SimiMapPose does not yet localize well on its BEVs (README)
     ground_vegetation: bool = False
 
+    @model_validator(mode="after")
+    def _consistent(self) -> LidarConfig:
+        if self.min_range_m >= self.max_range_m:
+            raise ValueError(f"min_range_m ({self.min_range_m}) must be less than max_range_m ({self.max_range_m}): "
+                             "no return could be kept")
+        lo, hi = self.vertical_fov_deg
+        if not -90.0 <= lo < hi <= 90.0:
+            raise ValueError(f"vertical_fov_deg {self.vertical_fov_deg} must be (min, max) with -90 <= min < max <= 90")
+        return self
+
+    def ground_returns_per_scan(self) -> float:
+        """Returns a scan gets from open flat ground inside the odometry's range window: the one surface every
+        scene has (trees and rocks come and go), so a LiDAR below ODOMETRY_MIN_POINTS here leaves the odometry
+        without scans to register wherever the vehicle leaves the woods (necessary, not sufficient: ground alone
+        does not constrain the horizontal motion). Beams spaced uniformly as the simulator's
+        (sim.sensors.lidar.beam_elevations_rad); the ground hit of a beam at elevation e < 0 is h / tan(-e)."""
+        lo, hi = self.vertical_fov_deg
+        elevations = [lo + (hi - lo) * i / max(self.beams - 1, 1) for i in range(self.beams)]
+        r_min, r_max = max(self.min_range_m, ODOMETRY_MIN_RANGE_M), self.max_range_m
+        hits = [e for e in elevations if e < 0.0 and r_min <= self.mount_height_m / math.tan(math.radians(-e)) <= r_max]
+        return len(hits) * self.azimuth_steps * (1.0 - self.dropout)
+
 
 class CameraConfig(_Model):
     width_px: int = Field(640, ge=32, le=4096)
@@ -165,6 +193,20 @@ class SensorsConfig(_Model):
     gnss_outages: tuple[Outage, ...] = ()  # GNSS unavailable in [start_s, end_s)
     cameras_enabled: bool = True  # False: LiDAR/IMU/GNSS only (fast odometry benchmarks)
 
+    @model_validator(mode="after")
+    def _lidar_serves_the_odometry(self) -> SensorsConfig:
+        """Checked here, not in LidarConfig: a bare sensor (tests of its ray casting) may be any size; the LiDAR of a
+        scenario feeds the odometry."""
+        lidar = self.lidar
+        n = lidar.ground_returns_per_scan()
+        if n < ODOMETRY_MIN_POINTS:
+            raise ValueError(
+                f"[sensors.lidar] gets about {n:.0f} ground returns a scan in the odometry's range window "
+                f"({max(lidar.min_range_m, ODOMETRY_MIN_RANGE_M):g}-{lidar.max_range_m:g} m) on open flat ground, "
+                f"fewer than the {ODOMETRY_MIN_POINTS} the odometry needs to register a scan; give it more beams or "
+                "azimuth_steps, a wider downward vertical_fov_deg or a longer max_range_m")
+        return self
+
 
 class InitConfig(_Model):
     """How wrong the localizer's initial pose is (the paper samples particles within 5 m and +-1 deg)."""
@@ -211,7 +253,7 @@ def _format_error(source: str, err: ValidationError) -> str:
     if kind == "extra_forbidden":
         msg = "unknown key; check its spelling against scenes/README.md"
     else:
-        msg = e["msg"]
+        msg = e["msg"].removeprefix("Value error, ")  # a model validator's own message needs no prefix
         ctx = e.get("ctx") or {}
         if "expected" in ctx and str(ctx["expected"]) not in msg:
             msg += f" (allowed: {ctx['expected']})"
@@ -244,6 +286,8 @@ def load_scenario(scene: str | Path | None = None) -> Scenario:
         raise ScenarioError(f"{path}: no such scenario file (packaged scenes: {known})")
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as err:
+        raise ScenarioError(f"{path}: not UTF-8 text (byte {err.start}); save the scenario as UTF-8 TOML") from None
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"{path}: not valid TOML: {err}") from None
     return validate_scenario(data, source=str(path))

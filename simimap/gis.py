@@ -14,8 +14,10 @@ Library code: pyproj and (lazily) rasterio; no simulator import.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -27,42 +29,108 @@ MAP_ORIGIN_TAG = "SIMIMAP_MAP_ORIGIN_UTM_M"  # GDAL metadata item: "easting nort
 MAP_CANVAS_TAG = "SIMIMAP_MAP_CANVAS_M"
 
 
-def read_geotiff(path: str | Path) -> GeoRaster:
-    """A north-up, square-pixel, 8-bit RGB(A) or grey GeoTIFF in a projected (UTM) CRS -> GeoRaster (H,W,3)."""
+# A user's orthophoto must resolve the trails: the BEV is 0.2 m/px and trails are 2.4-3.2 m wide, so above 1 m/px a
+# trail is under 3 pixels across and the road similarity finds nothing to match; below 0.02 m/px the file is
+# more likely in the wrong units than a real 2 cm orthophoto.
+MIN_MAP_M_PER_PX = 0.02
+MAX_MAP_M_PER_PX = 1.0
+
+
+def _rasterio():
     try:
         import rasterio
     except ImportError:
         raise ImportError("reading a GeoTIFF map needs rasterio: pip install 'simimappose[geotiff]'") from None
+    return rasterio
+
+
+@contextlib.contextmanager
+def open_geotiff(path: str | Path, flag: str = "--map"):
+    """An opened rasterio dataset of a usable orthophoto: readable, georeferenced in a projected CRS with an EPSG
+    code, north-up square pixels of MIN_MAP_M_PER_PX..MAX_MAP_M_PER_PX, 8-bit bands; else a one-line ValueError
+    (FileNotFoundError) naming `flag` and the file."""
+    rasterio = _rasterio()
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"--map {path}: no such file")
-    try:
-        src = rasterio.open(path)
-    except rasterio.errors.RasterioIOError as err:
-        raise ValueError(f"--map {path}: not a readable raster ({err})") from None
+        raise FileNotFoundError(f"{flag} {path}: no such file")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # NotGeoreferencedWarning: reported below as an error
+        try:
+            src = rasterio.open(path)
+        except rasterio.errors.RasterioError as err:
+            raise ValueError(f"{flag} {path}: not a readable raster ({_first_line(err)})") from None
     with src:
-        epsg = src.crs.to_epsg() if src.crs else None
-        if epsg is None or not src.crs.is_projected:
-            raise ValueError(f"--map {path}: CRS {src.crs} is not a projected CRS with an EPSG code; reproject it "
-                             "to its UTM zone (gdalwarp -t_srs EPSG:326NN)")
+        _check_georeference(src, path, flag)
+        yield src
+
+
+def _first_line(err: BaseException) -> str:
+    return (str(err).strip().splitlines() or [type(err).__name__])[0]
+
+
+def _check_georeference(src, path: Path, flag: str) -> None:
+    a = src.transform
+    if src.crs is None or a.is_identity:
+        raise ValueError(f"{flag} {path}: no georeference (no CRS or geotransform); give the file its UTM CRS and "
+                         "corner coordinates (gdal_edit.py -a_srs EPSG:326NN -a_ullr ...)")
+    epsg = src.crs.to_epsg()
+    if epsg is None or not src.crs.is_projected:
+        raise ValueError(f"{flag} {path}: CRS {src.crs} is not a projected CRS with an EPSG code; reproject it "
+                         "to its UTM zone (gdalwarp -t_srs EPSG:326NN)")
+    if abs(a.b) > 1e-12 or abs(a.d) > 1e-12 or a.e >= 0 or not math.isclose(a.a, -a.e, rel_tol=1e-9):
+        raise ValueError(f"{flag} {path}: the raster must be north-up with square pixels (affine {tuple(a)[:6]}); "
+                         "warp it first (gdalwarp -tr R R)")
+    if not MIN_MAP_M_PER_PX <= a.a <= MAX_MAP_M_PER_PX:
+        raise ValueError(f"{flag} {path}: {a.a:g} m per pixel, outside {MIN_MAP_M_PER_PX}-{MAX_MAP_M_PER_PX} m/px "
+                         "(trails must span pixels, the BEV is 0.2 m/px); resample it (gdalwarp -tr 0.2 0.2)")
+    if src.dtypes[0] != "uint8":
+        raise ValueError(f"{flag} {path}: bands are {src.dtypes[0]}, expected 8-bit (uint8) RGB")
+
+
+def read_bands(src, path: Path, flag: str = "--map", **kwargs) -> np.ndarray:
+    """src.read(RGB bands, **kwargs), a truncated or corrupt file as a one-line ValueError naming it."""
+    rasterio = _rasterio()
+    try:
+        return src.read([1, 2, 3] if src.count >= 3 else [1, 1, 1], **kwargs)
+    except rasterio.errors.RasterioError as err:
+        raise ValueError(f"{flag} {path}: the raster data is unreadable, truncated or corrupt "
+                         f"({_first_line(err)}); copy the file again") from None
+
+
+def check_covers(bounds_utm: tuple[float, float, float, float], xy_utm_m: np.ndarray, path: Path,
+                 flag: str = "--map") -> None:
+    """The map (left, bottom, right, top UTM metres) must hold every point (N,2) of the planned route."""
+    left, bottom, right, top = bounds_utm
+    e, n = xy_utm_m[:, 0], xy_utm_m[:, 1]
+    outside = (e < left) | (e > right) | (n < bottom) | (n > top)
+    if outside.any():
+        raise ValueError(f"{flag} {path}: {int(outside.sum())} of {len(e)} route points lie outside the map "
+                         f"(E {left:.0f}-{right:.0f}, N {bottom:.0f}-{top:.0f}); give a map covering the whole route "
+                         "in the same UTM zone")
+
+
+def read_geotiff(path: str | Path, flag: str = "--map") -> GeoRaster:
+    """A north-up, square-pixel, 8-bit RGB(A) or grey GeoTIFF in a projected (UTM) CRS -> GeoRaster (H,W,3)."""
+    path = Path(path)
+    with open_geotiff(path, flag) as src:
+        epsg = src.crs.to_epsg()
         a = src.transform
-        if abs(a.b) > 1e-12 or abs(a.d) > 1e-12 or a.e >= 0 or not math.isclose(a.a, -a.e, rel_tol=1e-9):
-            raise ValueError(f"--map {path}: the raster must be north-up with square pixels (affine {tuple(a)[:6]}); "
-                             "warp it first (gdalwarp -tr R R)")
-        if src.dtypes[0] != "uint8":
-            raise ValueError(f"--map {path}: bands are {src.dtypes[0]}, expected 8-bit (uint8) RGB")
-        data = src.read([1, 2, 3] if src.count >= 3 else [1, 1, 1])
+        data = read_bands(src, path, flag)
         tags = src.tags()
-    if tags.get(MAP_ORIGIN_TAG):
-        e0, n0 = (float(v) for v in tags[MAP_ORIGIN_TAG].split())
-    else:
-        e0, n0 = math.floor(a.c), math.floor(a.f)
-    geo = GeoFrame(int(epsg), e0, n0)
-    x_min, y_max = float(a.c - e0), float(a.f - n0)
-    if tags.get(MAP_CANVAS_TAG):
-        xt, yt = (float(v) for v in tags[MAP_CANVAS_TAG].split())
-        if abs(xt - x_min) < 1e-6 and abs(yt - y_max) < 1e-6:  # the tag agrees with the affine: use it
-            x_min, y_max = xt, yt
+    try:
+        if tags.get(MAP_ORIGIN_TAG):
+            e0, n0 = (float(v) for v in tags[MAP_ORIGIN_TAG].split())
+        else:
+            e0, n0 = math.floor(a.c), math.floor(a.f)
+        geo = GeoFrame(int(epsg), e0, n0)
+        x_min, y_max = float(a.c - e0), float(a.f - n0)
+        if tags.get(MAP_CANVAS_TAG):
+            xt, yt = (float(v) for v in tags[MAP_CANVAS_TAG].split())
+            if abs(xt - x_min) < 1e-6 and abs(yt - y_max) < 1e-6:  # the tag agrees with the affine: use it
+                x_min, y_max = xt, yt
+    except ValueError:
+        raise ValueError(f"{flag} {path}: tag {MAP_ORIGIN_TAG} or {MAP_CANVAS_TAG} is not two numbers; remove "
+                         "the tag (gdal_edit.py -unsetmd) or rewrite the map with `simimap world`") from None
     canvas = MapCanvas(x_min_m=x_min, y_max_m=y_max, m_per_px=float(a.a),
                        width_px=int(data.shape[2]), height_px=int(data.shape[1]))
     return GeoRaster(np.ascontiguousarray(np.moveaxis(data, 0, 2)), canvas, geo)
@@ -76,9 +144,12 @@ def read_route_geojson(path: str | Path, geo: GeoFrame) -> np.ndarray:
         raise FileNotFoundError(f"--route {path}: no such file")
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as err:
-        raise ValueError(f"--route {path}: not JSON ({err})") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"--route {path}: not JSON text ({err}); give a GeoJSON file (RFC 7946)") from None
+    if not isinstance(doc, dict):
+        raise ValueError(f"--route {path}: not a GeoJSON object; give a Feature or FeatureCollection (RFC 7946)")
     feats = doc.get("features", []) if doc.get("type") == "FeatureCollection" else [doc]
+    feats = feats if isinstance(feats, list) else []
     lines = [f for f in feats if isinstance(f, dict) and (f.get("geometry") or {}).get("type") == "LineString"]
     line = None
     for kind in ("planned_route", "route"):
@@ -91,9 +162,12 @@ def read_route_geojson(path: str | Path, geo: GeoFrame) -> np.ndarray:
     if line is None:
         raise ValueError(f"--route {path}: {len(lines)} LineStrings and none marked as the route; give the planned "
                          'route "properties": {"kind": "planned_route"}')
-    ll = np.asarray(line["geometry"]["coordinates"], dtype=np.float64)
-    if ll.ndim != 2 or ll.shape[1] < 2 or len(ll) < 2:
-        raise ValueError(f"--route {path}: the route needs at least 2 [lon, lat] points")
+    try:
+        ll = np.asarray(line["geometry"].get("coordinates"), dtype=np.float64)
+    except (TypeError, ValueError):
+        ll = np.zeros((0, 0))
+    if ll.ndim != 2 or ll.shape[1] < 2 or len(ll) < 2 or not np.isfinite(ll).all():
+        raise ValueError(f"--route {path}: the route needs at least 2 [lon, lat] points, all numbers")
     if np.any(np.abs(ll[:, 0]) > 180) or np.any(np.abs(ll[:, 1]) > 90):
         raise ValueError(f"--route {path}: coordinates are not WGS84 lon/lat degrees (RFC 7946)")
     return geo.lonlat_to_map(ll[:, :2])

@@ -224,6 +224,21 @@ def _read_frame(frames_dir: Path, i: int) -> Frame:
         raise LogError(f"{p}: frame file missing; the log is incomplete or was modified") from None
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as err:  # truncated or bit-flipped
         raise LogError(f"{p}: unreadable frame file ({err}); the log is incomplete or was modified") from None
+    bad = [k for k, v in a.items() if v.dtype.kind not in ("U" if k == "image_cameras" else "iuf")]
+    if bad:
+        raise LogError(f"{p}: malformed frame file (array {bad[0]!r} holds {a[bad[0]].dtype}, not what the format "
+                       "stores); the log is incomplete or was modified")
+    try:
+        return _frame_from_arrays(a, frames_dir, stem)
+    except LogError:
+        raise
+    except (KeyError, ValueError, TypeError, IndexError, OverflowError) as err:  # readable, not this format's arrays
+        raise LogError(f"{p}: malformed frame file ({type(err).__name__}: {err}); the log is incomplete or was "
+                       "modified") from None
+
+
+def _frame_from_arrays(a: dict[str, np.ndarray], frames_dir: Path, stem: str) -> Frame:
+    """A Frame from one frame file's arrays (KeyError, ValueError, TypeError where one is missing or malformed)."""
     scan = None
     if "scan_t_s" in a:
         scan = LidarScan(t_s=float(a["scan_t_s"]), points_lidar_m=a["scan_points_lidar_m"],
@@ -335,9 +350,33 @@ def read_log(path: str | Path) -> Log:
         rig = rig_from_json(header["rig"])
         n = int(header["n_frames"])
         metadata = header["metadata"]
-    except (KeyError, TypeError, ValueError) as err:
+    except (KeyError, TypeError, ValueError, IndexError) as err:
         raise LogError(f"{hp}: malformed header ({err!r})") from None
+    if not isinstance(metadata, dict) or n < 0:
+        raise LogError(f"{hp}: malformed header (metadata must be an object, n_frames >= 0); the log was modified")
+    _check_rig(rig, hp)
     return Log(path=path, rig=rig, metadata=metadata, n_frames=n)
+
+
+def _check_rig(rig: SensorRig, where: Path) -> None:
+    """A calibration the localizer can use: finite 4x4 rigid transforms, a 3x3 K, positive sizes and rates."""
+    li = rig.lidar
+    problems = []
+    mats = {"lidar T_base_lidar": li.T_base_lidar, "T_base_imu": rig.T_base_imu}
+    mats |= {f"camera {c.name} T_base_cam": c.T_base_cam for c in rig.cameras}
+    for name, T in mats.items():
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            problems.append(f"{name} is not a finite 4x4 matrix")
+    for c in rig.cameras:
+        if c.K.shape != (3, 3) or not np.isfinite(c.K).all() or c.width_px <= 0 or c.height_px <= 0 or c.rate_hz <= 0:
+            problems.append(f"camera {c.name}: K must be a finite 3x3 matrix, sizes and rate positive")
+    if li.beams <= 0 or li.azimuth_steps <= 0 or li.rate_hz <= 0 or not 0 <= li.min_range_m < li.max_range_m:
+        problems.append("lidar: beams, azimuth_steps, rate_hz must be positive and 0 <= min_range_m < max_range_m")
+    if not rig.imu_rate_hz > 0:
+        problems.append("imu_rate_hz must be positive")
+    if problems:
+        raise LogError(f"{where}: bad calibration in the header: {problems[0]}"
+                       f"{f' (+{len(problems) - 1} more)' if len(problems) > 1 else ''}; the log was modified")
 
 
 def frames_equal(a: Frame, b: Frame, truth: bool = True) -> bool:

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from simimap.geo import GeoFrame, GeoRaster, MapCanvas
-from simimap.logio import Log, LogError
+from simimap.logio import ATTACHMENTS_DIR, Log, LogError
 from simimap.methods import MapPrior, method_spec
 
 PRIOR_IMAGE = "satellite.png"
@@ -37,12 +37,26 @@ def prior_from_log(log_: Log) -> tuple[GeoRaster, np.ndarray]:
     """(satellite GeoRaster, route (N,2)) stored in a sensor log by `prior_attachments`."""
     import cv2
 
-    meta = json.loads(log_.attachment(PRIOR_META))
+    meta_path = log_.path / ATTACHMENTS_DIR / PRIOR_META
+    try:
+        meta = json.loads(log_.attachment(PRIOR_META).decode("utf-8"))
+        canvas, geo = MapCanvas(**meta["canvas"]), GeoFrame(**meta["geo"])
+        route = np.asarray(meta["route_xy_map_m"], dtype=np.float64)
+        corners = [canvas.x_min_m, canvas.y_max_m, geo.origin_easting_m, geo.origin_northing_m]
+        if not (float(canvas.m_per_px) > 0 and np.isfinite(corners).all() and 32601 <= int(geo.epsg) <= 32760):
+            raise ValueError("canvas or georeference out of range (m_per_px > 0, finite corners, a UTM EPSG code)")
+    except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+        raise LogError(f"{meta_path}: malformed map prior ({type(err).__name__}: {err}); the log was "
+                       "modified, record it again") from None
     px = cv2.imdecode(np.frombuffer(log_.attachment(PRIOR_IMAGE), np.uint8), cv2.IMREAD_COLOR)
     if px is None:
-        raise ValueError(f"{log_.path}: the satellite map attachment is not a readable PNG")
-    sat = GeoRaster(np.ascontiguousarray(px[..., ::-1]), MapCanvas(**meta["canvas"]), GeoFrame(**meta["geo"]))
-    return sat, np.asarray(meta["route_xy_map_m"], dtype=np.float64)
+        raise LogError(f"{log_.path / ATTACHMENTS_DIR / PRIOR_IMAGE}: the satellite map attachment is not a "
+                       "readable PNG; the log was modified, record it again")
+    if px.shape[:2] != canvas.shape:
+        raise LogError(f"{meta_path}: the map prior's canvas ({canvas.height_px}x{canvas.width_px} px) does not match "
+                       f"the satellite image ({px.shape[0]}x{px.shape[1]} px); the log was modified, record it again")
+    sat = GeoRaster(np.ascontiguousarray(px[..., ::-1]), canvas, geo)
+    return sat, route
 
 
 def prior_geo(log_: Log) -> GeoFrame | None:

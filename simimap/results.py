@@ -7,6 +7,7 @@ directory per method plus trajectory.png and comparison.json.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -81,6 +82,8 @@ class MethodMetrics(_Model):
     realtime_factor: float  # sim seconds / wall seconds of this method (shared stages it uses included)
     stage_ms: dict[str, float]  # mean ms per frame per stage
     health_fraction: HealthFraction
+    # input a driver would drop, dropped and counted per kind (simimap.frame_check); written only when not empty
+    input_skipped: dict[str, int] = {}
     # what the errors are measured against: the stream's truth, or (a real log or bag without truth) its GNSS/INS
     # fixes; written only when it is "gnss", so a file scored against the truth keeps the base commit's keys
     reference: Reference = "truth"
@@ -104,6 +107,8 @@ class MethodMetrics(_Model):
         simulation = out.pop("simulation")
         if out["reference"] == "truth":
             del out["reference"]
+        if not out["input_skipped"]:
+            del out["input_skipped"]
         return out if simulation is None else out | simulation
 
     @classmethod
@@ -116,7 +121,8 @@ class MethodMetrics(_Model):
     @classmethod
     def keys(cls) -> list[str]:
         """Every key metrics.json of a simulated run (scored against the truth) holds, in file order."""
-        return [k for k in cls.model_fields if k not in ("simulation", "reference")] + list(SimulationInfo.model_fields)
+        optional = ("simulation", "reference", "input_skipped")
+        return [k for k in cls.model_fields if k not in optional] + list(SimulationInfo.model_fields)
 
     def to_json(self) -> str:
         return json.dumps(self.model_dump(), indent=2, sort_keys=False) + "\n"
@@ -190,6 +196,7 @@ class RunContext:
     route_xy_map_m: np.ndarray | None = None
     simulation: SimulationInfo | None = None
     geo: GeoFrame | None = None
+    input_skipped: dict[str, int] = dataclasses.field(default_factory=dict)  # simimap.frame_check.FrameAudit
 
 
 @dataclass(frozen=True)
@@ -211,6 +218,7 @@ def method_metrics(record: RunRecord, method: str, ctx: RunContext) -> MethodMet
         realtime_factor=float(record.sim_time_s - record.t_s[0]) / wall_s if wall_s > 0 else float("inf"),
         stage_ms={k: 1000.0 * v / n for k, v in stages_s.items()},
         health_fraction=HealthFraction(**health), reference=ctx.truth.reference, simulation=ctx.simulation,
+        input_skipped=ctx.input_skipped,
     )
 
 

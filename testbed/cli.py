@@ -22,6 +22,13 @@ class CliError(Exception):
     """A user error: printed as one line, exit status 2."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (what is wrong, then where the usage is), exit status 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}; see {self.prog} --help\n")
+
+
 def _overrides(args: argparse.Namespace):
     from testbed.sources import ScenarioOverrides
 
@@ -30,19 +37,30 @@ def _overrides(args: argparse.Namespace):
 
 
 def _scenario(args: argparse.Namespace):
+    from testbed.check import check_scenario_inputs
     from testbed.sources import load_scenario
 
-    return load_scenario(args.scene, _overrides(args))
+    scenario = load_scenario(args.scene, _overrides(args))
+    check_scenario_inputs(scenario)  # before minutes of world generation
+    return scenario
 
 
-def _prepare_out(out: Path, force: bool) -> Path:
-    """Refuse to mix a new result into an old one: an existing non-empty DIR needs --force."""
-    if out.exists() and not out.is_dir():
-        raise CliError(f"--out {out} exists and is not a directory; choose another path")
-    if out.exists() and any(out.iterdir()) and not force:
-        raise CliError(f"--out {out} is not empty; choose a new directory or pass --force to overwrite its results")
-    out.mkdir(parents=True, exist_ok=True)
+def _check_out(out: Path, force: bool) -> Path:
+    """Refuse to mix a new result into an old one: an existing non-empty DIR needs --force, and --force replaces
+    only a folder this project wrote (its .simimap-result marker). Nothing is created here: the results are
+    written into a temporary sibling and renamed onto DIR when complete (simimap.atomic.staged_dir)."""
+    from simimap.atomic import check_out_dir
+
+    try:
+        check_out_dir(out, force)
+    except ValueError as err:
+        raise CliError(str(err)) from None
     return out
+
+
+def _command_line(args: argparse.Namespace) -> str:
+    """The command as typed, for the results folder's marker."""
+    return " ".join(["simimap", *args.argv]) if getattr(args, "argv", None) is not None else f"simimap {args.command}"
 
 
 def _folder_arg(flag: str, value: str) -> Path:
@@ -65,10 +83,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     from testbed.sources import SimulatedSource
 
     scenario = _scenario(args)
-    out = _prepare_out(Path(args.out), args.force)
+    out = _check_out(Path(args.out), args.force)
     on_frame = [bev_saver(_folder_arg("--save-bev", args.save_bev))] if args.save_bev else []
     experiment = Experiment(SimulatedSource(scenario), select_methods(args.method), out, cache_dir=_cache_dir(args),
-                            on_frame=on_frame, progress=True)
+                            on_frame=on_frame, progress=True, command=_command_line(args))
     print(experiment.run().summary())
     return 0
 
@@ -78,9 +96,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from testbed.experiment import Experiment
     from testbed.sources import LogSource
 
-    out = _prepare_out(Path(args.out), args.force)
+    out = _check_out(Path(args.out), args.force)
     experiment = Experiment(LogSource(Path(args.log)), select_methods(args.method), out, cache_dir=_cache_dir(args),
-                            progress=True)
+                            progress=True, command=_command_line(args))
     print(experiment.run().summary())
     return 0
 
@@ -121,8 +139,9 @@ def cmd_localize(args: argparse.Namespace) -> int:
         import rasterio  # noqa: F401  (the --map GeoTIFF needs it: say so in one line)
     except ImportError:
         raise CliError("localize reads the --map GeoTIFF with rasterio: pip install 'simimappose[geotiff]'") from None
-    out = _prepare_out(Path(args.out), args.force)
-    experiment = Experiment(source, select_methods(args.method), out, cache_dir=_cache_dir(args), progress=True)
+    out = _check_out(Path(args.out), args.force)
+    experiment = Experiment(source, select_methods(args.method), out, cache_dir=_cache_dir(args), progress=True,
+                            command=_command_line(args))
     print(experiment.run().summary())
     return 0
 
@@ -130,12 +149,15 @@ def cmd_localize(args: argparse.Namespace) -> int:
 def cmd_world(args: argparse.Namespace) -> int:
     from sim.world.export import export_world
     from sim.world.generate import generate_world
+    from simimap.atomic import staged_dir, write_marker
 
     scenario = _scenario(args)
-    out = _prepare_out(Path(args.out), args.force)
+    out = _check_out(Path(args.out), args.force)
     t0 = time.perf_counter()
     world = generate_world(scenario)
-    paths = export_world(world, out)
+    with staged_dir(out) as tmp:
+        paths = [out / p.relative_to(tmp) for p in export_world(world, tmp)]
+        write_marker(tmp, _command_line(args))
     print(f"world {scenario.name}: {len(paths)} files in {out} ({time.perf_counter() - t0:.1f} s)")
     for p in paths:
         print(f"  {p}")
@@ -145,16 +167,28 @@ def cmd_world(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from testbed.sweep import run_sweep
 
-    out = _prepare_out(Path(args.out), args.force)
-    print(run_sweep(Path(args.suite), out, workers=args.workers, ray_address=args.ray))
+    print(run_sweep(Path(args.suite), Path(args.out), workers=args.workers, ray_address=args.ray,
+                    resume=args.resume, force=args.force, command=_command_line(args)))
+    return 0
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from testbed.check import check_path
+
+    for path in args.paths:
+        print(check_path(Path(path)))
     return 0
 
 
 def cmd_train_similarity(args: argparse.Namespace) -> int:
     from sim.datasets import train_similarity_from_sim
+    from simimap.atomic import staged_dir, write_marker
 
-    out = _prepare_out(Path(args.out), args.force)
-    pt, metrics = train_similarity_from_sim(out, seed=args.seed, minutes=args.minutes, n_worlds=args.worlds)
+    out = _check_out(Path(args.out), args.force)
+    with staged_dir(out) as tmp:
+        pt, metrics = train_similarity_from_sim(tmp, seed=args.seed, minutes=args.minutes, n_worlds=args.worlds)
+        write_marker(tmp, _command_line(args))
+    pt = out / pt.relative_to(tmp)
     print(f"wrote {pt}")
     for k, v in metrics.items():
         print(f"  {k}: {v}")
@@ -210,22 +244,14 @@ def _bag_parsers(sub, method_choices: tuple[str, ...]) -> None:
     lz.set_defaults(func=cmd_localize)
 
 
-def _version() -> str:
-    """The installed distribution's version (a source tree run without installing says so)."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("simimappose")
-    except PackageNotFoundError:
-        return "(not installed)"
-
-
 def build_parser() -> argparse.ArgumentParser:
+    from simimap.atomic import code_version
     from simimap.methods import ALL_METHODS, METHOD_NAMES  # loads numba: call after _set_threads
 
     method_choices = (*METHOD_NAMES, ALL_METHODS)
-    p = argparse.ArgumentParser(prog="simimap", description=__doc__.splitlines()[0])
-    p.add_argument("--version", action="version", version=f"simimap {_version()}", help="print the version and exit")
+    p = _Parser(prog="simimap", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version=f"simimap {code_version()}",
+                   help="print the version and exit")
     p.add_argument("-v", "--verbose", action="store_true", help="log progress details (default: warnings only)")
     p.add_argument("--threads", type=int, help="threads per library (torch, numba, BLAS) (default: 1)")
     sub = p.add_subparsers(dest="command", required=True)
@@ -263,7 +289,15 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--workers", type=int, default=1, help="parallel worker processes, spawned (default: 1)")
     sw.add_argument("--ray", metavar="ADDRESS",
                     help="run on a Ray cluster at ADDRESS, needs `pip install ray` (default: local processes)")
+    sw.add_argument("--resume", action="store_true",
+                    help="continue the sweep in --out: skip runs finished with the same resolved config and code "
+                         "version, rerun the others (default: a new sweep)")
     sw.set_defaults(func=cmd_sweep)
+
+    ck = sub.add_parser("check", help="validate scenario or suite TOMLs, sensor logs and GeoTIFF maps before a run")
+    ck.add_argument("paths", nargs="+", metavar="PATH",
+                    help="scenario or suite TOML, sensor log folder, or GeoTIFF map (.tif)")
+    ck.set_defaults(func=cmd_check)
 
     t = sub.add_parser("train-similarity", help="train the road-similarity U-Net on the testbed's imagery")
     _out_args(t, "training directory")
@@ -303,14 +337,15 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")  # before any `import mujoco` (headless rendering)
     _set_threads(_threads_arg(argv))
     args = build_parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
     )
     try:
         return args.func(args)
-    except (CliError, ValueError, FileNotFoundError, NotADirectoryError, PermissionError) as err:
+    except (CliError, ValueError, OSError) as err:
         # ScenarioError, LogError, SweepError and every library input error are ValueErrors whose message says
-        # what to fix
+        # what to fix; an OSError (no such file, permission denied, a name too long, a full disk) names its file
         if args.verbose:
             log.exception("failed")
         print(f"simimap {args.command}: error: {err}", file=sys.stderr)

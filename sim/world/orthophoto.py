@@ -306,28 +306,29 @@ def render_satellite(world: World, look: CaptureLook) -> GeoRaster:
 def load_geotiff(world: World, path: Path) -> GeoRaster:
     """A real orthophoto (GeoTIFF in the world's UTM zone), resampled bilinearly to satellite_canvas()."""
     try:
-        import rasterio
         from rasterio.enums import Resampling
         from rasterio.windows import from_bounds
     except ImportError:
         raise ImportError(
             "satellite.geotiff_path needs rasterio: pip install 'simimappose[geotiff]'"
         ) from None
-    if not path.is_file():
-        raise FileNotFoundError(f"satellite.geotiff_path: no such file {path}")
+    from simimap.gis import check_covers, open_geotiff, read_bands
+
     canvas = satellite_canvas(world)
-    with rasterio.open(path) as src:
+    flag = "satellite.geotiff_path"
+    with open_geotiff(path, flag) as src:  # missing, unreadable, no georeference, wrong resolution: one line
         epsg = src.crs.to_epsg() if src.crs else None
         if epsg != world.geo.epsg:
             raise ValueError(
                 f"{path}: CRS EPSG:{epsg}, but the scenario's geo.epsg is {world.geo.epsg}; "
                 "reproject it (gdalwarp -t_srs EPSG:%d) or change geo.epsg" % world.geo.epsg
             )
+        check_covers(tuple(src.bounds), world.geo.map_to_utm(world.route_xy_map_m), path, flag)
         e0, n1 = world.geo.map_to_utm(np.array([canvas.x_min_m, canvas.y_max_m]))
         e1, n0 = world.geo.map_to_utm(np.array([canvas.x_max_m, canvas.y_min_m]))
         win = from_bounds(e0, n0, e1, n1, transform=src.transform)
-        data = src.read(
-            indexes=[1, 2, 3] if src.count >= 3 else [1, 1, 1],
+        data = read_bands(
+            src, path, flag,
             window=win,
             boundless=True,
             out_shape=(3, canvas.height_px, canvas.width_px),
