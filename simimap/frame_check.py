@@ -5,18 +5,19 @@ Dropped and counted (metrics.json `input_skipped`), as a LiDAR/camera driver or 
 - a frame whose time is not finite, repeats the previous frame's, goes back before it (a duplicated or
   reordered message: robot_localization and AMCL drop data older than what they have already used) or jumps
   more than MAX_FRAME_GAP_S ahead;
-- IMU samples that are not finite, not (M,)/(M,3) shaped, stamped outside their frame's interval (by more than
-  MAX_STAMP_OFFSET_S), or not after the previous sample;
+- IMU samples that are not finite or beyond any IMU's range, not (M,)/(M,3) shaped, stamped outside their
+  frame's interval (by more than MAX_STAMP_OFFSET_S), or not after the previous sample;
 - camera images of a camera the rig does not have, of another size than its calibration, or stamped more than
   MAX_STAMP_OFFSET_S from their frame (NaN included);
-- a GNSS fix with a non-finite or impossible position (|lat| > 90, |lon| > 180), heading or std;
+- a GNSS fix with a non-finite or impossible position (|lat| > 90, |lon| > 180, |alt| > 100 km), heading or
+  std, or stamped more than MAX_STAMP_OFFSET_S from its frame;
 - a scan whose arrays cannot be paired (not (N,3) points with one time and ring per point): counted as
   malformed; points that are not finite or stamped more than MAX_STAMP_OFFSET_S from their frame are removed
   and counted, and a scan left with no point is counted as empty;
 - camera frames missing from a camera's stream (a gap over 1.5 of its periods), counted per missing frame.
 
-An error (ValueError naming the source): a truth pose that is not a finite 4x4 matrix (the run could not be
-scored), or, at the end of the stream, more than MAX_UNUSABLE_FRACTION of the frames skipped or without a usable
+An error (ValueError naming the source): a truth pose that is not a finite 4x4 rigid transform (the run could
+not be scored), or, at the end of the stream, more than MAX_UNUSABLE_FRACTION of the frames skipped or without a usable
 scan: the localizer would report a result on a recording that does not hold one.
 """
 
@@ -39,6 +40,11 @@ CAMERA_GAP_PERIODS = 1.5  # a camera interval over this many periods has lost a 
 # a revolution lasts 0.025-1 s): integrating over it would propagate the pose across hours
 MAX_STAMP_OFFSET_S = 2.0
 MAX_FRAME_GAP_S = 3600.0  # a frame this long after the previous one is a corrupt stamp, not a pause
+# Beyond what any vehicle IMU measures (tactical MEMS full scale: 2000 deg/s = 35 rad/s, 16 g = 157 m/s2), with a
+# margin: such a sample is a corrupt field, and integrating it overflows the pose
+MAX_GYRO_RAD_S = 100.0
+MAX_ACCEL_M_S2 = 1000.0
+MAX_COORD_M = 1.0e7  # a map-frame or UTM coordinate beyond this is not on Earth
 
 
 class FrameAudit:
@@ -97,7 +103,8 @@ class FrameAudit:
         if g is None:
             return None
         values = [g.t_s, g.lat_deg, g.lon_deg, g.alt_m, g.yaw_enu_rad, g.horizontal_std_m]
-        if not np.all(np.isfinite(values)) or abs(g.lat_deg) > 90 or abs(g.lon_deg) > 180 or g.horizontal_std_m < 0:
+        if (not np.all(np.isfinite(values)) or abs(g.lat_deg) > 90 or abs(g.lon_deg) > 180 or abs(g.alt_m) > 1e5
+                or not 0 <= g.horizontal_std_m <= 1e4 or abs(g.t_s - float(frame.t_s)) > MAX_STAMP_OFFSET_S):
             self._count("gnss_fixes_invalid", frame=frame)
             return None
         return g
@@ -106,9 +113,13 @@ class FrameAudit:
         if frame.truth is None:
             return
         T = np.asarray(frame.truth.T_map_base)
-        if T.shape != (4, 4) or not _real(T) or not np.all(np.isfinite(T)):
-            raise ValueError(f"{self.source}: frame {frame.index}: the truth pose is not a finite 4x4 matrix "
-                             f"(shape {T.shape}); the recording is damaged, record or convert it again")
+        ok = T.shape == (4, 4) and _real(T) and bool(np.all(np.abs(T) <= MAX_COORD_M))  # NaN fails too
+        if ok:
+            R = T[:3, :3].astype(np.float64)
+            ok = bool(np.abs(R.T @ R - np.eye(3)).max() < 1e-3)
+        if not ok:
+            raise ValueError(f"{self.source}: frame {frame.index}: the truth pose is not a finite 4x4 rigid "
+                             f"transform (shape {T.shape}); the recording is damaged, record or convert it again")
 
     def _scan(self, frame: Frame) -> LidarScan | None:
         """The scan without its damaged points (non-finite, or stamped outside its frame); None if nothing is left
@@ -141,8 +152,10 @@ class FrameAudit:
         if t.ndim != 1 or g.shape != (len(t), 3) or a.shape != (len(t), 3) or not _real(t, g, a):
             self._count("imu_samples_malformed", max(int(t.size), 1), frame)
             return ImuSamples.empty()
-        ok = np.isfinite(t) & np.isfinite(g).all(axis=1) & np.isfinite(a).all(axis=1)
-        self._count("imu_samples_nonfinite", int((~ok).sum()), frame)
+        with np.errstate(invalid="ignore"):
+            ok = (np.isfinite(t) & (np.abs(g) <= MAX_GYRO_RAD_S).all(axis=1)
+                  & (np.abs(a) <= MAX_ACCEL_M_S2).all(axis=1))
+        self._count("imu_samples_invalid", int((~ok).sum()), frame)
         lo = (float(frame.t_s) if t_prev is None else t_prev) - MAX_STAMP_OFFSET_S
         in_frame = (t >= lo) & (t <= float(frame.t_s) + MAX_STAMP_OFFSET_S)
         self._count("imu_samples_bad_time", int((ok & ~in_frame).sum()), frame)

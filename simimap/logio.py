@@ -350,7 +350,7 @@ def read_log(path: str | Path) -> Log:
         rig = rig_from_json(header["rig"])
         n = int(header["n_frames"])
         metadata = header["metadata"]
-    except (KeyError, TypeError, ValueError, IndexError) as err:
+    except (KeyError, TypeError, ValueError, IndexError, OverflowError) as err:
         raise LogError(f"{hp}: malformed header ({err!r})") from None
     if not isinstance(metadata, dict) or n < 0:
         raise LogError(f"{hp}: malformed header (metadata must be an object, n_frames >= 0); the log was modified")
@@ -367,13 +367,19 @@ def _check_rig(rig: SensorRig, where: Path) -> None:
     for name, T in mats.items():
         if T.shape != (4, 4) or not np.isfinite(T).all():
             problems.append(f"{name} is not a finite 4x4 matrix")
+    names = [c.name for c in rig.cameras]
+    if not all(isinstance(n, str) and _NAME_RE.match(n) for n in names) or len(set(map(str, names))) != len(names):
+        problems.append(f"camera names {names} must be distinct plain names (letters, digits, '_', '-')")
     for c in rig.cameras:
-        if c.K.shape != (3, 3) or not np.isfinite(c.K).all() or c.width_px <= 0 or c.height_px <= 0 or c.rate_hz <= 0:
-            problems.append(f"camera {c.name}: K must be a finite 3x3 matrix, sizes and rate positive")
-    if li.beams <= 0 or li.azimuth_steps <= 0 or li.rate_hz <= 0 or not 0 <= li.min_range_m < li.max_range_m:
-        problems.append("lidar: beams, azimuth_steps, rate_hz must be positive and 0 <= min_range_m < max_range_m")
-    if not rig.imu_rate_hz > 0:
-        problems.append("imu_rate_hz must be positive")
+        if (c.K.shape != (3, 3) or not np.isfinite(c.K).all() or not 0 < c.width_px <= 16384
+                or not 0 < c.height_px <= 16384 or not 0 < c.rate_hz <= 1000):
+            problems.append(f"camera {c.name}: K must be a finite 3x3 matrix, sizes 1..16384 px, rate 0..1000 Hz")
+    if (not 0 < li.beams <= 1024 or not 0 < li.azimuth_steps <= 65536 or not 0 < li.rate_hz <= 1000
+            or not 0 <= li.min_range_m < li.max_range_m <= 10000):
+        problems.append("lidar: beams 1..1024, azimuth_steps 1..65536, rate_hz 0..1000 and "
+                        "0 <= min_range_m < max_range_m <= 10 km")
+    if not 0 < rig.imu_rate_hz <= 100000:
+        problems.append("imu_rate_hz must lie in 0..100000")
     if problems:
         raise LogError(f"{where}: bad calibration in the header: {problems[0]}"
                        f"{f' (+{len(problems) - 1} more)' if len(problems) > 1 else ''}; the log was modified")

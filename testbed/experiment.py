@@ -90,7 +90,8 @@ class Experiment:
         prior = self._prior_map()
         prior_wall_s = time.perf_counter() - t0
         stream = self.source.open()
-        audit = FrameAudit(stream.rig, self.source.scene)
+        described = self.source.describe()  # a recording's path, else the scenario's name: what errors name
+        audit = FrameAudit(stream.rig, str(described.get("log") or described.get("bag") or self.source.scene))
         first, frames = _peek(audit.check(stream.frames))
         start = start_pose(first, self.source.geo, self.source.initial_error)
         _check_start_on_map(prior.satellite, start)
