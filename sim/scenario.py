@@ -58,6 +58,11 @@ class GeoConfig(_Model):
         if not (32601 <= self.epsg <= 32660 or 32701 <= self.epsg <= 32760):
             raise ValueError(f"epsg {self.epsg} is not a WGS84 UTM zone (32601-32660 north, 32701-32760 south)")
         zone = int((self.origin_lon_deg + 180.0) // 6.0) % 60 + 1
+        north = self.epsg < 32700
+        if north != (self.origin_lat_deg >= 0):
+            raise ValueError(f"epsg {self.epsg} is a {'northern' if north else 'southern'} UTM zone but origin_lat_deg "
+                             f"{self.origin_lat_deg} lies in the other hemisphere: use epsg "
+                             f"{(32700 if north else 32600) + self.epsg % 100}")
         if self.epsg % 100 not in (zone - 1, zone, zone + 1) and not (zone == 60 and self.epsg % 100 == 1):
             raise ValueError(
                 f"epsg {self.epsg} is UTM zone {self.epsg % 100}, but longitude {self.origin_lon_deg} lies in zone "
@@ -91,6 +96,13 @@ class VegetationConfig(_Model):
     bush_density_per_ha: float = Field(30.0, ge=0.0, le=3000.0)
     rock_density_per_ha: float = Field(6.0, ge=0.0, le=1000.0)
     water_fraction: Fraction = 0.02
+
+    @model_validator(mode="after")
+    def _shares_fit(self) -> VegetationConfig:
+        if self.forest_fraction + self.water_fraction > 1.0:
+            raise ValueError(f"forest_fraction ({self.forest_fraction}) + water_fraction ({self.water_fraction}) "
+                             "exceed 1: they are shares of one area; lower one of them")
+        return self
 
 
 class SatelliteConfig(_Model):
