@@ -255,15 +255,47 @@ def _frame_from_arrays(a: dict[str, np.ndarray], frames_dir: Path, stem: str) ->
     images = []
     for name, t in zip(a["image_cameras"].tolist(), a["image_t_s"].tolist(), strict=True):
         ip = frames_dir / f"{stem}.{name}.png"
-        px = cv2.imread(str(ip), cv2.IMREAD_COLOR)
+        data = ip.read_bytes() if ip.is_file() else None
+        px = decode_png(data) if data is not None else None
         if px is None:
-            raise LogError(f"{ip}: image missing or unreadable; the log is incomplete or was modified")
+            why = "no such file" if data is None else png_damage(data) or "not decodable"
+            raise LogError(f"{ip}: image missing or unreadable ({why}); the log is incomplete or was modified")
         images.append(CameraImage(t_s=float(t), camera=name, pixels=np.ascontiguousarray(px[..., ::-1])))
     return Frame(
         index=int(a["index"]), t_s=float(a["t_s"]), scan=scan, images=tuple(images),
         imu=ImuSamples(t_s=a["imu_t_s"], gyro_rad_s=a["imu_gyro_rad_s"], accel_m_s2=a["imu_accel_m_s2"]),
         gnss=gnss, truth=truth,
     )
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def png_damage(data: bytes) -> str | None:
+    """What is wrong with a PNG's chunk structure (signature, lengths, CRCs, IEND), or None if it is intact.
+    Checked before decoding, so a damaged image is one clear error instead of libpng's own lines on stderr."""
+    if not data.startswith(_PNG_SIGNATURE):
+        return "no PNG signature"
+    i = len(_PNG_SIGNATURE)
+    while i + 12 <= len(data):
+        n = int.from_bytes(data[i : i + 4], "big")
+        kind = data[i + 4 : i + 8]
+        end = i + 12 + n
+        if end > len(data):
+            return f"chunk {kind!r} runs past the end of the file (truncated)"
+        if zlib.crc32(data[i + 4 : i + 8 + n]) != int.from_bytes(data[i + 8 + n : end], "big"):
+            return f"chunk {kind!r} fails its CRC"
+        if kind == b"IEND":
+            return None
+        i = end
+    return "no IEND chunk (truncated)"
+
+
+def decode_png(data: bytes) -> np.ndarray | None:
+    """(H,W,3) uint8 BGR pixels of an intact PNG, else None."""
+    if png_damage(data) is not None:
+        return None
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
 
 
 # ------------------------------------------------------------------------------------------------ public API

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from simimap.geo import GeoFrame, GeoRaster, MapCanvas
-from simimap.logio import ATTACHMENTS_DIR, Log, LogError
+from simimap.logio import ATTACHMENTS_DIR, Log, LogError, decode_png, png_damage
 from simimap.methods import MapPrior, method_spec
 
 PRIOR_IMAGE = "satellite.png"
@@ -35,7 +35,6 @@ def prior_attachments(satellite: GeoRaster, route_xy_map_m: np.ndarray) -> dict[
 
 def prior_from_log(log_: Log) -> tuple[GeoRaster, np.ndarray]:
     """(satellite GeoRaster, route (N,2)) stored in a sensor log by `prior_attachments`."""
-    import cv2
 
     meta_path = log_.path / ATTACHMENTS_DIR / PRIOR_META
     try:
@@ -48,10 +47,11 @@ def prior_from_log(log_: Log) -> tuple[GeoRaster, np.ndarray]:
     except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
         raise LogError(f"{meta_path}: malformed map prior ({type(err).__name__}: {err}); the log was "
                        "modified, record it again") from None
-    px = cv2.imdecode(np.frombuffer(log_.attachment(PRIOR_IMAGE), np.uint8), cv2.IMREAD_COLOR)
+    data = log_.attachment(PRIOR_IMAGE)
+    px = decode_png(data)
     if px is None:
         raise LogError(f"{log_.path / ATTACHMENTS_DIR / PRIOR_IMAGE}: the satellite map attachment is not a "
-                       "readable PNG; the log was modified, record it again")
+                       f"readable PNG ({png_damage(data) or 'not decodable'}); the log was modified, record it again")
     if px.shape[:2] != canvas.shape:
         raise LogError(f"{meta_path}: the map prior's canvas ({canvas.height_px}x{canvas.width_px} px) does not match "
                        f"the satellite image ({px.shape[0]}x{px.shape[1]} px); the log was modified, record it again")
