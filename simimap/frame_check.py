@@ -133,8 +133,13 @@ class FrameAudit:
                 or not _real(p, t, ring)):
             self._count("scans_malformed", frame=frame)
             return None
+        t_s = float(frame.t_s)
+        with np.errstate(all="ignore"):
+            if len(t) and np.isfinite(p.sum()) and t_s - MAX_STAMP_OFFSET_S <= t.min() <= t.max() <= t_s + \
+                    MAX_STAMP_OFFSET_S:
+                return scan  # the usual case, in a few reductions (the per-point masks cost ~10 ms a 131k scan)
         finite = np.isfinite(p).all(axis=1) & np.isfinite(t)
-        in_frame = np.abs(t - float(frame.t_s)) <= MAX_STAMP_OFFSET_S
+        in_frame = np.abs(t - t_s) <= MAX_STAMP_OFFSET_S
         self._count("scan_points_nonfinite", int(len(p) - finite.sum()), frame)
         self._count("scan_points_bad_time", int((finite & ~in_frame).sum()), frame)
         keep = finite & in_frame
