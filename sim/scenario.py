@@ -8,6 +8,7 @@ with units, in scenes/README.md.
 from __future__ import annotations
 
 import enum
+import math
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any
@@ -36,10 +37,15 @@ class TimeOfDay(str, enum.Enum):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, use_enum_values=False)
+    model_config = ConfigDict(extra="forbid", frozen=True, use_enum_values=False, allow_inf_nan=False)
 
 
 Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
+
+# What the LiDAR-inertial odometry needs of a scan (simimap.odometry; a test checks these agree): at least
+# ODOMETRY_MIN_POINTS finite returns between ODOMETRY_MIN_RANGE_M (its own vehicle) and the LiDAR's max range
+ODOMETRY_MIN_POINTS = 300
+ODOMETRY_MIN_RANGE_M = 2.0
 
 
 class GeoConfig(_Model):
@@ -52,6 +58,11 @@ class GeoConfig(_Model):
         if not (32601 <= self.epsg <= 32660 or 32701 <= self.epsg <= 32760):
             raise ValueError(f"epsg {self.epsg} is not a WGS84 UTM zone (32601-32660 north, 32701-32760 south)")
         zone = int((self.origin_lon_deg + 180.0) // 6.0) % 60 + 1
+        north = self.epsg < 32700
+        if north != (self.origin_lat_deg >= 0):
+            raise ValueError(f"epsg {self.epsg} is a {'northern' if north else 'southern'} UTM zone but origin_lat_deg "
+                             f"{self.origin_lat_deg} lies in the other hemisphere: use epsg "
+                             f"{(32700 if north else 32600) + self.epsg % 100}")
         if self.epsg % 100 not in (zone - 1, zone, zone + 1) and not (zone == 60 and self.epsg % 100 == 1):
             raise ValueError(
                 f"epsg {self.epsg} is UTM zone {self.epsg % 100}, but longitude {self.origin_lon_deg} lies in zone "
@@ -86,6 +97,13 @@ class VegetationConfig(_Model):
     rock_density_per_ha: float = Field(6.0, ge=0.0, le=1000.0)
     water_fraction: Fraction = 0.02
 
+    @model_validator(mode="after")
+    def _shares_fit(self) -> VegetationConfig:
+        if self.forest_fraction + self.water_fraction > 1.0:
+            raise ValueError(f"forest_fraction ({self.forest_fraction}) + water_fraction ({self.water_fraction}) "
+                             "exceed 1: they are shares of one area; lower one of them")
+        return self
+
 
 class SatelliteConfig(_Model):
     capture_season: Season = Season.SUMMER
@@ -115,6 +133,28 @@ class LidarConfig(_Model):
     # the cameras see its top. None: the realism profile's (Scenario.ground_vegetation: on under "field", since
     # real off-road ground is rarely bare; off under "ideal"); set: overrides the profile
     ground_vegetation: bool | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> LidarConfig:
+        if self.min_range_m >= self.max_range_m:
+            raise ValueError(f"min_range_m ({self.min_range_m}) must be less than max_range_m ({self.max_range_m}): "
+                             "no return could be kept")
+        lo, hi = self.vertical_fov_deg
+        if not -90.0 <= lo < hi <= 90.0:
+            raise ValueError(f"vertical_fov_deg {self.vertical_fov_deg} must be (min, max) with -90 <= min < max <= 90")
+        return self
+
+    def ground_returns_per_scan(self) -> float:
+        """Returns a scan gets from open flat ground inside the odometry's range window: the one surface every
+        scene has (trees and rocks come and go), so a LiDAR below ODOMETRY_MIN_POINTS here leaves the odometry
+        without scans to register wherever the vehicle leaves the woods (necessary, not sufficient: ground alone
+        does not constrain the horizontal motion). Beams spaced uniformly as the simulator's
+        (sim.sensors.lidar.beam_elevations_rad); the ground hit of a beam at elevation e < 0 is h / tan(-e)."""
+        lo, hi = self.vertical_fov_deg
+        elevations = [lo + (hi - lo) * i / max(self.beams - 1, 1) for i in range(self.beams)]
+        r_min, r_max = max(self.min_range_m, ODOMETRY_MIN_RANGE_M), self.max_range_m
+        hits = [e for e in elevations if e < 0.0 and r_min <= self.mount_height_m / math.tan(math.radians(-e)) <= r_max]
+        return len(hits) * self.azimuth_steps * (1.0 - self.dropout)
 
 
 class CameraConfig(_Model):
@@ -165,6 +205,20 @@ class SensorsConfig(_Model):
     gnss: GnssConfig = GnssConfig()
     gnss_outages: tuple[Outage, ...] = ()  # GNSS unavailable in [start_s, end_s)
     cameras_enabled: bool = True  # False: LiDAR/IMU/GNSS only (fast odometry benchmarks)
+
+    @model_validator(mode="after")
+    def _lidar_serves_the_odometry(self) -> SensorsConfig:
+        """Checked here, not in LidarConfig: a bare sensor (tests of its ray casting) may be any size; the LiDAR of a
+        scenario feeds the odometry."""
+        lidar = self.lidar
+        n = lidar.ground_returns_per_scan()
+        if n < ODOMETRY_MIN_POINTS:
+            raise ValueError(
+                f"[sensors.lidar] gets about {n:.0f} ground returns a scan in the odometry's range window "
+                f"({max(lidar.min_range_m, ODOMETRY_MIN_RANGE_M):g}-{lidar.max_range_m:g} m) on open flat ground, "
+                f"fewer than the {ODOMETRY_MIN_POINTS} the odometry needs to register a scan; give it more beams or "
+                "azimuth_steps, a wider downward vertical_fov_deg or a longer max_range_m")
+        return self
 
 
 class InitConfig(_Model):
@@ -220,7 +274,7 @@ def _format_error(source: str, err: ValidationError) -> str:
     if kind == "extra_forbidden":
         msg = "unknown key; check its spelling against scenes/README.md"
     else:
-        msg = e["msg"]
+        msg = e["msg"].removeprefix("Value error, ")  # a model validator's own message needs no prefix
         ctx = e.get("ctx") or {}
         if "expected" in ctx and str(ctx["expected"]) not in msg:
             msg += f" (allowed: {ctx['expected']})"
@@ -253,6 +307,8 @@ def load_scenario(scene: str | Path | None = None) -> Scenario:
         raise ScenarioError(f"{path}: no such scenario file (packaged scenes: {known})")
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as err:
+        raise ScenarioError(f"{path}: not UTF-8 text (byte {err.start}); save the scenario as UTF-8 TOML") from None
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"{path}: not valid TOML: {err}") from None
     return validate_scenario(data, source=str(path))

@@ -224,6 +224,21 @@ def _read_frame(frames_dir: Path, i: int) -> Frame:
         raise LogError(f"{p}: frame file missing; the log is incomplete or was modified") from None
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as err:  # truncated or bit-flipped
         raise LogError(f"{p}: unreadable frame file ({err}); the log is incomplete or was modified") from None
+    bad = [k for k, v in a.items() if v.dtype.kind not in ("U" if k == "image_cameras" else "iuf")]
+    if bad:
+        raise LogError(f"{p}: malformed frame file (array {bad[0]!r} holds {a[bad[0]].dtype}, not what the format "
+                       "stores); the log is incomplete or was modified")
+    try:
+        return _frame_from_arrays(a, frames_dir, stem)
+    except LogError:
+        raise
+    except (KeyError, ValueError, TypeError, IndexError, OverflowError) as err:  # readable, not this format's arrays
+        raise LogError(f"{p}: malformed frame file ({type(err).__name__}: {err}); the log is incomplete or was "
+                       "modified") from None
+
+
+def _frame_from_arrays(a: dict[str, np.ndarray], frames_dir: Path, stem: str) -> Frame:
+    """A Frame from one frame file's arrays (KeyError, ValueError, TypeError where one is missing or malformed)."""
     scan = None
     if "scan_t_s" in a:
         scan = LidarScan(t_s=float(a["scan_t_s"]), points_lidar_m=a["scan_points_lidar_m"],
@@ -240,15 +255,47 @@ def _read_frame(frames_dir: Path, i: int) -> Frame:
     images = []
     for name, t in zip(a["image_cameras"].tolist(), a["image_t_s"].tolist(), strict=True):
         ip = frames_dir / f"{stem}.{name}.png"
-        px = cv2.imread(str(ip), cv2.IMREAD_COLOR)
+        data = ip.read_bytes() if ip.is_file() else None
+        px = decode_png(data) if data is not None else None
         if px is None:
-            raise LogError(f"{ip}: image missing or unreadable; the log is incomplete or was modified")
+            why = "no such file" if data is None else png_damage(data) or "not decodable"
+            raise LogError(f"{ip}: image missing or unreadable ({why}); the log is incomplete or was modified")
         images.append(CameraImage(t_s=float(t), camera=name, pixels=np.ascontiguousarray(px[..., ::-1])))
     return Frame(
         index=int(a["index"]), t_s=float(a["t_s"]), scan=scan, images=tuple(images),
         imu=ImuSamples(t_s=a["imu_t_s"], gyro_rad_s=a["imu_gyro_rad_s"], accel_m_s2=a["imu_accel_m_s2"]),
         gnss=gnss, truth=truth,
     )
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def png_damage(data: bytes) -> str | None:
+    """What is wrong with a PNG's chunk structure (signature, lengths, CRCs, IEND), or None if it is intact.
+    Checked before decoding, so a damaged image is one clear error instead of libpng's own lines on stderr."""
+    if not data.startswith(_PNG_SIGNATURE):
+        return "no PNG signature"
+    i = len(_PNG_SIGNATURE)
+    while i + 12 <= len(data):
+        n = int.from_bytes(data[i : i + 4], "big")
+        kind = data[i + 4 : i + 8]
+        end = i + 12 + n
+        if end > len(data):
+            return f"chunk {kind!r} runs past the end of the file (truncated)"
+        if zlib.crc32(data[i + 4 : i + 8 + n]) != int.from_bytes(data[i + 8 + n : end], "big"):
+            return f"chunk {kind!r} fails its CRC"
+        if kind == b"IEND":
+            return None
+        i = end
+    return "no IEND chunk (truncated)"
+
+
+def decode_png(data: bytes) -> np.ndarray | None:
+    """(H,W,3) uint8 BGR pixels of an intact PNG, else None."""
+    if png_damage(data) is not None:
+        return None
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
 
 
 # ------------------------------------------------------------------------------------------------ public API
@@ -335,9 +382,39 @@ def read_log(path: str | Path) -> Log:
         rig = rig_from_json(header["rig"])
         n = int(header["n_frames"])
         metadata = header["metadata"]
-    except (KeyError, TypeError, ValueError) as err:
+    except (KeyError, TypeError, ValueError, IndexError, OverflowError) as err:
         raise LogError(f"{hp}: malformed header ({err!r})") from None
+    if not isinstance(metadata, dict) or n < 0:
+        raise LogError(f"{hp}: malformed header (metadata must be an object, n_frames >= 0); the log was modified")
+    _check_rig(rig, hp)
     return Log(path=path, rig=rig, metadata=metadata, n_frames=n)
+
+
+def _check_rig(rig: SensorRig, where: Path) -> None:
+    """A calibration the localizer can use: finite 4x4 rigid transforms, a 3x3 K, positive sizes and rates."""
+    li = rig.lidar
+    problems = []
+    mats = {"lidar T_base_lidar": li.T_base_lidar, "T_base_imu": rig.T_base_imu}
+    mats |= {f"camera {c.name} T_base_cam": c.T_base_cam for c in rig.cameras}
+    for name, T in mats.items():
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            problems.append(f"{name} is not a finite 4x4 matrix")
+    names = [c.name for c in rig.cameras]
+    if not all(isinstance(n, str) and _NAME_RE.match(n) for n in names) or len(set(map(str, names))) != len(names):
+        problems.append(f"camera names {names} must be distinct plain names (letters, digits, '_', '-')")
+    for c in rig.cameras:
+        if (c.K.shape != (3, 3) or not np.isfinite(c.K).all() or not 0 < c.width_px <= 16384
+                or not 0 < c.height_px <= 16384 or not 0 < c.rate_hz <= 1000):
+            problems.append(f"camera {c.name}: K must be a finite 3x3 matrix, sizes 1..16384 px, rate 0..1000 Hz")
+    if (not 0 < li.beams <= 1024 or not 0 < li.azimuth_steps <= 65536 or not 0 < li.rate_hz <= 1000
+            or not 0 <= li.min_range_m < li.max_range_m <= 10000):
+        problems.append("lidar: beams 1..1024, azimuth_steps 1..65536, rate_hz 0..1000 and "
+                        "0 <= min_range_m < max_range_m <= 10 km")
+    if not 0 < rig.imu_rate_hz <= 100000:
+        problems.append("imu_rate_hz must lie in 0..100000")
+    if problems:
+        raise LogError(f"{where}: bad calibration in the header: {problems[0]}"
+                       f"{f' (+{len(problems) - 1} more)' if len(problems) > 1 else ''}; the log was modified")
 
 
 def frames_equal(a: Frame, b: Frame, truth: bool = True) -> bool:
