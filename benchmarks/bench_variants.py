@@ -1,0 +1,119 @@
+"""Localizer variants on recorded logs: the tool for choosing a parameter on TUNING worlds (issue 14).
+
+Each variant is a named set of PipelineConfig overrides (VARIANTS below, or --variant NAME=JSON); every variant
+replays every log (`simimap record` output: the same sensor data for all of them, so the differences are the
+localizer's alone) with the methods asked. One JSON file per (log, variant) in --out: rows already there are
+skipped, so a stopped run goes on where it stopped. The table (per variant: each log's ATE / LPE / within 5 m and
+the mean over the logs) is printed from every row file in --out.
+
+Record tuning worlds first (never a test world: benchmarks/worlds.py):
+
+    python benchmarks/worlds.py --set tuning --n 6 --out results/tuning
+    simimap record results/tuning/scenes/world60001.toml --out results/tuning/log60001
+    python benchmarks/bench_variants.py --logs results/tuning/log60001 results/tuning/log60005 \\
+        --variants paper_path,route_fusion --out results/variants
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+# name -> PipelineConfig overrides (top-level sections, as testbed.experiment.pipeline_config takes them)
+VARIANTS: dict[str, dict[str, Any]] = {
+    "paper_path": {},  # the defaults: the paper's full path-matching correction
+    "no_path": {"method": {"path_matching": {"enabled": False}}},
+    # the correction fused with a route of 1 m stated accuracy (hand-digitised: 0.5-1.5 m, issue 13)
+    "route_fusion": {"method": {"path_matching": {"route_error_std_m": 1.0}}},
+}
+KEYS = ("ate_m", "lpe_m", "p95_error_m", "within_3m", "within_5m", "diverged")
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def run_variant(log: Path, name: str, overrides: dict[str, Any], methods: list[str], out: Path) -> dict:
+    """Replay `log` with the variant's overrides; returns its row record."""
+    from testbed.experiment import Experiment, pipeline_config
+    from testbed.sources import LogSource
+
+    source = LogSource(log)
+    base = pipeline_config(source.night).model_dump(mode="json")
+    full = _merge(base, overrides)
+    t0 = time.perf_counter()
+    result = Experiment(source, methods, out / f"{log.name}-{name}", pipeline_overrides=full).run()
+    return {"log": str(log), "variant": name, "overrides": overrides, "wall_s": round(time.perf_counter() - t0, 1),
+            "results": {r.method: {k: getattr(r.metrics, k) for k in KEYS} for r in result.results}}
+
+
+def print_table(out: Path) -> None:
+    rows = [json.loads(p.read_text()) for p in sorted(out.glob("*.json"))]
+    if not rows:
+        print("no rows yet")
+        return
+    logs = sorted({Path(r["log"]).name for r in rows})
+    print(f"localizer variants on {len(logs)} logs; {os.cpu_count()} cores; ATE / LPE m, within 5 m")
+    by = {(Path(r["log"]).name, r["variant"]): r for r in rows}
+    for variant in dict.fromkeys(r["variant"] for r in rows):
+        methods = next(r["results"] for r in rows if r["variant"] == variant)
+        for m in methods:
+            cells, ate = [f"{variant} {m}"], []
+            for lg in logs:
+                r = by.get((lg, variant))
+                if r is None:
+                    cells.append(f"{lg}: -")
+                    continue
+                v = r["results"][m]
+                ate.append(v["ate_m"])
+                cells.append(f"{lg}: {v['ate_m']:.2f} / {v['lpe_m']:.2f}, {v['within_5m']:.2f}"
+                             + (" diverged" if v["diverged"] else ""))
+            cells.append(f"mean ATE {sum(ate) / len(ate):.2f}" if ate else "")
+            print(" | ".join(cells))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--logs", nargs="+", type=Path, required=True, help="sensor log folders (simimap record)")
+    ap.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated names of {list(VARIANTS)}")
+    ap.add_argument("--variant", action="append", default=[], metavar="NAME=JSON",
+                    help="an extra variant: its PipelineConfig overrides as JSON")
+    ap.add_argument("--methods", default="simimappose", help="comma-separated methods (default: simimappose)")
+    ap.add_argument("--out", type=Path, required=True, help="folder of the row files (created; resumed)")
+    args = ap.parse_args(argv)
+    variants = dict(VARIANTS)
+    for spec in args.variant:
+        name, _, js = spec.partition("=")
+        variants[name] = json.loads(js)
+    wanted = args.variants.split(",") + [s.partition("=")[0] for s in args.variant]
+    unknown = [v for v in wanted if v not in variants]
+    if unknown:
+        sys.exit(f"unknown variants {unknown}; known: {list(variants)}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    for log in args.logs:
+        for name in dict.fromkeys(wanted):
+            path = args.out / f"{log.name}-{name}.json"
+            if path.exists():
+                continue
+            record = run_variant(log, name, variants[name], args.methods.split(","), args.out / "runs")
+            tmp = path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(record, indent=2))
+            tmp.replace(path)  # a row file is whole or absent
+            print(f"{log.name} {name}: done in {record['wall_s']} s", file=sys.stderr)
+    print_table(args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
