@@ -1,0 +1,62 @@
+"""How much of a map-based method's error is the map's: error against the truth and against where the
+(misregistered) satellite map shows the truth, for every method of a result folder of a simulated run.
+
+A method that matched the map perfectly would still be off the truth by the map's georegistration error
+(sim/realism/georegistration.py); its error against the displayed truth (the truth moved by the map's own
+displacement field) is what the method adds. Evaluation only: it reads the simulator's truth and the scenario's
+georegistration draws, which no localizer gets.
+
+    python benchmarks/map_frame_error.py RESULT_DIR [--scene default]   # any drive condition: the map is the same
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def main(argv: list[str] | None = None) -> int:
+    from sim.realism.georegistration import draw_displacement, rigid_displacement
+    from sim.realism.map_config import effect_rng
+    from sim.realism.route import displayed_positions
+    from sim.world.generate import generate_world, world_canvas
+    from testbed.sources import load_scenario
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("result", type=Path, help="result folder of simimap run/replay (one subfolder per method)")
+    ap.add_argument("--scene", default="default", help="the run's scenario (default: default)")
+    args = ap.parse_args(argv)
+    sc = load_scenario(args.scene)
+    world = generate_world(sc)
+    mr = sc.realism.map_realism
+    canvas = world_canvas(world.route_xy_map_m, sc.satellite.margin_m, sc.satellite.m_per_px)
+    disp = (draw_displacement(canvas, mr.georegistration, effect_rng(sc.seed, "georegistration"))
+            if mr.georegistration.enabled else rigid_displacement(np.zeros(2)))
+    methods = sorted(p.parent.name for p in args.result.glob("*/estimate.tum"))
+    if not methods:
+        sys.exit(f"{args.result}: no <method>/estimate.tum here; give a result folder of simimap run or replay")
+    truth = np.loadtxt(args.result / methods[0] / "groundtruth.tum")
+    shown = displayed_positions(truth[:, 1:3], disp)
+    rms = float(np.sqrt(np.mean(np.sum((shown - truth[:, 1:3]) ** 2, axis=1))))
+    print(f"{args.result}: the map shows the truth {rms:.2f} m RMS away from it ({len(truth)} poses)")
+    print("method | RMS error vs truth m | RMS error vs where the map shows the truth m")
+    for m in methods:
+        est = np.loadtxt(args.result / m / "estimate.tum")
+        n = min(len(est), len(truth))
+        if not np.allclose(est[:n, 0], truth[:n, 0]):
+            sys.exit(f"{args.result / m}: estimate.tum and groundtruth.tum have different time stamps")
+        e_true = np.linalg.norm(est[:n, 1:3] - truth[:n, 1:3], axis=1)
+        e_map = np.linalg.norm(est[:n, 1:3] - shown[:n], axis=1)
+        print(f"{m} | {np.sqrt(np.mean(e_true**2)):.2f} | {np.sqrt(np.mean(e_map**2)):.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
