@@ -50,7 +50,7 @@ def test_pure_pursuit_geometry():
 @pytest.fixture(scope="module")
 def drive_run():
     sc = load_scenario("smoke").with_overrides(
-        **{"sensors.cameras_enabled": False, "sensors.lidar.beams": 8, "sensors.lidar.azimuth_steps": 64}
+        **{"sensors.cameras_enabled": False, "sensors.lidar.beams": 8, "sensors.lidar.azimuth_steps": 128}
     )
     world = make_world(length_m=110.0, relief_m=3.0, scenario=sc)
     sim = Simulation(sc, world=world, seed=0)
@@ -92,7 +92,7 @@ def test_vehicle_cannot_drive_through_a_rock():
     import dataclasses
 
     sc = load_scenario("smoke").with_overrides(
-        **{"sensors.cameras_enabled": False, "sensors.lidar.beams": 8, "sensors.lidar.azimuth_steps": 64}
+        **{"sensors.cameras_enabled": False, "sensors.lidar.beams": 8, "sensors.lidar.azimuth_steps": 128}
     )
     world = make_world(length_m=60.0, relief_m=0.0, n_objects=0, scenario=sc)
     start = world.route_xy_map_m[0]
