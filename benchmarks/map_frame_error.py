@@ -23,10 +23,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def main(argv: list[str] | None = None) -> int:
-    from sim.realism.georegistration import draw_displacement, rigid_displacement
-    from sim.realism.map_config import effect_rng
     from sim.realism.route import displayed_positions
-    from sim.world.generate import generate_world, world_canvas
+    from sim.realism.satellite import map_misregistration
+    from sim.world.generate import generate_world
     from testbed.sources import load_scenario
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -35,10 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     sc = load_scenario(args.scene)
     world = generate_world(sc)
-    mr = sc.realism.map_realism
-    canvas = world_canvas(world.route_xy_map_m, sc.satellite.margin_m, sc.satellite.m_per_px)
-    disp = (draw_displacement(canvas, mr.georegistration, effect_rng(sc.seed, "georegistration"))
-            if mr.georegistration.enabled else rigid_displacement(np.zeros(2)))
+    disp = map_misregistration(world, sc.realism.map_realism)  # the zero field when the map is registered exactly
     methods = sorted(p.parent.name for p in args.result.glob("*/estimate.tum"))
     if not methods:
         sys.exit(f"{args.result}: no <method>/estimate.tum here; give a result folder of simimap run or replay")

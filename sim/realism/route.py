@@ -21,11 +21,11 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import cKDTree
 
-from sim.realism.georegistration import Displacement, draw_displacement
+from sim.realism.georegistration import Displacement
 from sim.realism.map_config import MapRealismConfig, RouteRealismConfig, effect_rng
+from sim.realism.satellite import map_misregistration
 from sim.world.model import World
 from sim.world.trails import STEP_M, resample_polyline
-from simimap.geo import MapCanvas
 
 
 def _arc_length(xy: np.ndarray) -> np.ndarray:
@@ -129,17 +129,14 @@ def displayed_positions(xy_map_m: np.ndarray, displacement: Displacement) -> np.
     return q
 
 
-def planned_route(
-    centerline_xy_m: np.ndarray, sat_canvas: MapCanvas, map_realism: MapRealismConfig, seed: int
-) -> np.ndarray:
-    """(M,2) the route the localizer is given: the true centreline as the (misregistered) map shows it, then
-    digitised. map_realism: a sim.realism.map_config.MapRealismConfig; seed: the scenario's. The
-    georegistration draws are those of the satellite map over sat_canvas (the same field)."""
-    xy = np.asarray(centerline_xy_m, dtype=np.float64)
+def planned_route(world: World, map_realism: MapRealismConfig) -> np.ndarray:
+    """(M,2) the route the localizer is given: the world's true centreline as the (misregistered) satellite map
+    shows it (the map's own field, satellite.map_misregistration), then digitised from the scenario seed's
+    'route' stream."""
+    xy = np.asarray(world.route_xy_map_m, dtype=np.float64)
     if map_realism.georegistration.enabled:
-        d = draw_displacement(sat_canvas, map_realism.georegistration, effect_rng(seed, "georegistration"))
-        xy = displayed_positions(xy, d)
-    return digitise_route(xy, map_realism.route, effect_rng(seed, "route"))
+        xy = displayed_positions(xy, map_misregistration(world, map_realism))
+    return digitise_route(xy, map_realism.route, effect_rng(world.scenario.seed, "route"))
 
 
 def follower_offsets(
@@ -156,15 +153,11 @@ def prior_errors(world: World) -> dict[str, float]:
     """How far the localizer's prior lies from the truth, for the run's metadata (never given to the localizer):
     the planned route's distance from the true centreline (RMS and max over its vertices, metres) and, with a
     georegistration error, the map's displacement along the true route (RMS of its length, metres)."""
-    from sim.world.generate import world_canvas  # noqa: PLC0415 (sim.world.generate imports this module lazily)
-
     true = world.route_xy_map_m
     d_route = cKDTree(true).query(world.prior_route_xy_map_m)[0]
     out = {"route_offset_rms_m": float(np.sqrt(np.mean(d_route**2))), "route_offset_max_m": float(d_route.max())}
     mr = world.scenario.realism.map_realism
     if mr.georegistration.enabled and not world.scenario.satellite.geotiff_path:
-        sat = world.scenario.satellite
-        canvas = world_canvas(true, sat.margin_m, sat.m_per_px)
-        d = draw_displacement(canvas, mr.georegistration, effect_rng(world.scenario.seed, "georegistration")).at(true)
+        d = map_misregistration(world, mr).at(true)
         out["map_offset_rms_m"] = float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
     return {k: round(v, 3) for k, v in out.items()}

@@ -22,7 +22,7 @@ import math
 import cv2
 import numpy as np
 
-from sim.realism.georegistration import displacement_field, warp_raster
+from sim.realism.georegistration import Displacement, draw_displacement, warp_raster
 from sim.realism.map_config import MapRealismConfig, SatelliteRealismConfig, effect_rng
 from sim.world.model import World
 from sim.world.orthophoto import CaptureLook, render_satellite, satellite_canvas
@@ -100,7 +100,14 @@ def field_satellite_map(world: World, map_realism: MapRealismConfig) -> GeoRaste
     return sat
 
 
+def map_misregistration(world: World, map_realism: MapRealismConfig) -> Displacement:
+    """The georegistration error of this world's satellite map: drawn over satellite_canvas from the scenario
+    seed's 'georegistration' stream (the zero field when that section is off). The one draw that the image, the
+    route digitised from it and the run's reports all share."""
+    canvas = satellite_canvas(world)
+    return draw_displacement(canvas, map_realism.georegistration, effect_rng(world.scenario.seed, "georegistration"))
+
+
 def map_displacement(world: World, map_realism: MapRealismConfig) -> np.ndarray:
     """(H,W,2) float32 metres: the georegistration field of this world's satellite map over satellite_canvas."""
-    canvas = satellite_canvas(world)
-    return displacement_field(canvas, map_realism.georegistration, effect_rng(world.scenario.seed, "georegistration"))
+    return map_misregistration(world, map_realism).on_canvas(satellite_canvas(world))

@@ -31,7 +31,7 @@ from sim.scenario import Season, TimeOfDay
 from sim.world.appearance import render_ground
 from sim.world.model import TrailKind, World
 from sim.world.orthophoto import TILE_PX, is_exact_render, render_orthophoto, satellite_canvas, satellite_map
-from simimap.geo import GeoFrame, MapCanvas
+from simimap.geo import GeoFrame, GeoRaster, MapCanvas
 from simimap.gis import MAP_CANVAS_TAG, MAP_ORIGIN_TAG
 from simimap.types import Modality
 
@@ -190,13 +190,22 @@ def preview_place(world: World) -> np.ndarray:
     return starts[np.argmin(np.linalg.norm(starts - mid, axis=1))]
 
 
-def preview_panels(world: World, center_xy_map_m: np.ndarray | None = None) -> dict[str, np.ndarray]:
-    """name -> (H,W,3) uint8 views of one 60 m place at 0.1 m/px: the satellite, each season, IR day/night."""
+def whole_satellite(world: World) -> GeoRaster | None:
+    """The satellite map made whole where it must be (a real GeoTIFF, or a field-grade map whose effects span the
+    map), None where the exact render can be streamed tile by tile (render_orthophoto of world.at_capture())."""
+    return None if is_exact_render(world) else satellite_map(world)
+
+
+def preview_panels(world: World, center_xy_map_m: np.ndarray | None = None,
+                   real: GeoRaster | None = None) -> dict[str, np.ndarray]:
+    """name -> (H,W,3) uint8 views of one 60 m place at 0.1 m/px: the satellite, each season, IR day/night.
+    real: whole_satellite(world) where the caller has it already (None: made here when needed)."""
     c = preview_place(world) if center_xy_map_m is None else np.asarray(center_xy_map_m)
     n = int(PREVIEW_SIZE_M / PREVIEW_M_PER_PX)
     canvas = MapCanvas.around(c, n, PREVIEW_M_PER_PX)
-    if not is_exact_render(world):  # a real or field-grade orthophoto, resampled onto the preview canvas
-        real = satellite_map(world)
+    if real is None:
+        real = whole_satellite(world)
+    if real is not None:  # a real or field-grade orthophoto, resampled onto the preview canvas
         xs, ys = canvas.pixel_centers_map_m()
         cr = real.canvas.map_to_px(np.stack(np.meshgrid(xs, ys), axis=-1)).astype(np.float32)
         panels = {"satellite": cv2.remap(real.pixels, cr[..., 0], cr[..., 1], cv2.INTER_LINEAR)}
@@ -220,13 +229,12 @@ def _label(img: np.ndarray, text: str) -> np.ndarray:
     return out
 
 
-def _stream_satellite(world: World, out: Path, canvas: MapCanvas, factor: int) -> tuple[list[Path], np.ndarray]:
+def _stream_satellite(world: World, out: Path, canvas: MapCanvas, factor: int,
+                      real: GeoRaster | None) -> tuple[list[Path], np.ndarray]:
     """satellite.png (and satellite.tif with rasterio), streamed band by band, and the map downsampled by
-    `factor` (assembled on the way); returns the paths and that small map."""
+    `factor` (assembled on the way); returns the paths and that small map. real: whole_satellite(world)."""
     band = (TILE_PX // factor) * factor
     small = np.zeros((math.ceil(canvas.height_px / factor), math.ceil(canvas.width_px / factor), 3), np.uint8)
-    # a real or field-grade map is made whole (its effects span the map); the exact one is streamed tile by tile
-    real = None if is_exact_render(world) else satellite_map(world)
     captured = world.at_capture()
 
     def block(c0: int, r0: int, w: int, h: int) -> np.ndarray:
@@ -282,7 +290,8 @@ def export_world(world: World, out_dir: str | Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     canvas = satellite_canvas(world)
     factor = max(1, math.ceil(max(canvas.width_px, canvas.height_px) / PREVIEW_MAX_PX))
-    paths, small = _stream_satellite(world, out, canvas, factor)
+    real = whole_satellite(world)  # made once, for the streamed files and the preview
+    paths, small = _stream_satellite(world, out, canvas, factor, real)
     paths += _write_georeference(world, out, canvas)
 
     p = out / "route.geojson"
@@ -301,7 +310,7 @@ def export_world(world: World, out_dir: str | Path) -> list[Path]:
         cv2.circle(small, (int(cp[0]), int(cp[1])), 4 * lw, col, -1, cv2.LINE_AA)
     paths.append(_write_png(out / "satellite_preview.png", small))
 
-    panels = preview_panels(world)
+    panels = preview_panels(world, real=real)
     for name, img in panels.items():
         paths.append(_write_png(out / f"preview_{name}.png", img))
     gap = np.full((next(iter(panels.values())).shape[0], 6, 3), 255, np.uint8)

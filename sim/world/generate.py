@@ -102,11 +102,7 @@ def apply_map_realism(world: World, map_realism: MapRealismConfig) -> World:
     seed = world.scenario.seed
     world = change_world(world, map_realism.world_change, effect_rng(seed, "world_change"))
     if map_realism.route.enabled or map_realism.georegistration.enabled:
-        sat = world.scenario.satellite
-        canvas = world_canvas(world.route_xy_map_m, sat.margin_m, sat.m_per_px)  # the satellite map's canvas
-        world = dataclasses.replace(
-            world, planned_route_xy_map_m=planned_route(world.route_xy_map_m, canvas, map_realism, seed)
-        )
+        world = dataclasses.replace(world, planned_route_xy_map_m=planned_route(world, map_realism))
     for ch in world.changes:
         log.info("world change: %s", ch.describe())
     return world
