@@ -12,6 +12,7 @@ corner; a pixel's centre sits at integer coordinates (col, row) — OpenCV's con
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -156,15 +157,26 @@ class MapCanvas:
 @dataclass(frozen=True)
 class GeoRaster:
     """A georeferenced north-up raster: the satellite orthophoto (H,W,3) uint8, or a road-similarity map
-    (H,W) float32, over `canvas` in the map frame of `geo`."""
+    (H,W) float32, over `canvas` in the map frame of `geo`. `ce90_m`: the horizontal accuracy its producer states
+    for the georeference (90 % circular error, m, as imagery vendors give it), None where none is declared."""
 
     pixels: np.ndarray
     canvas: MapCanvas
     geo: GeoFrame
+    ce90_m: float | None = None
 
     def __post_init__(self) -> None:
         if self.pixels.shape[:2] != self.canvas.shape:
             raise ValueError(f"raster shape {self.pixels.shape[:2]} does not match its canvas {self.canvas.shape}")
+
+
+# CE90 of a circular normal error with this standard deviation per axis: P(r <= R) = 1 - exp(-R^2 / 2 sigma^2) = 0.9
+CE90_PER_SIGMA = math.sqrt(2.0 * math.log(10.0))
+
+
+def ce90_variance_m2(ce90_m: float | None) -> float:
+    """The per-axis variance (m^2) of a stated CE90 (0 where none is stated)."""
+    return 0.0 if ce90_m is None else (ce90_m / CE90_PER_SIGMA) ** 2
 
 
 def gnss_pose_map(fix: GnssFix, geo: GeoFrame) -> Pose2:

@@ -29,6 +29,7 @@ def prior_attachments(satellite: GeoRaster, route_xy_map_m: np.ndarray) -> dict[
         "canvas": dataclasses.asdict(satellite.canvas),
         "geo": dataclasses.asdict(satellite.geo),
         "route_xy_map_m": np.asarray(route_xy_map_m).tolist(),
+        "ce90_m": satellite.ce90_m,  # the map's stated georegistration accuracy (None: not declared)
     }
     return {PRIOR_IMAGE: png.tobytes(), PRIOR_META: json.dumps(meta).encode()}
 
@@ -41,6 +42,9 @@ def prior_from_log(log_: Log) -> tuple[GeoRaster, np.ndarray]:
         meta = json.loads(log_.attachment(PRIOR_META).decode("utf-8"))
         canvas, geo = MapCanvas(**meta["canvas"]), GeoFrame(**meta["geo"])
         route = np.asarray(meta["route_xy_map_m"], dtype=np.float64)
+        ce90_m = meta.get("ce90_m")  # logs recorded before it was declared carry none
+        if ce90_m is not None and not (isinstance(ce90_m, (int, float)) and 0.0 <= ce90_m < 1e4):
+            raise ValueError(f"ce90_m = {ce90_m!r} is not a distance in metres")
         corners = [canvas.x_min_m, canvas.y_max_m, geo.origin_easting_m, geo.origin_northing_m]
         if not (float(canvas.m_per_px) > 0 and np.isfinite(corners).all() and 32601 <= int(geo.epsg) <= 32760):
             raise ValueError("canvas or georeference out of range (m_per_px > 0, finite corners, a UTM EPSG code)")
@@ -55,7 +59,7 @@ def prior_from_log(log_: Log) -> tuple[GeoRaster, np.ndarray]:
     if px.shape[:2] != canvas.shape:
         raise LogError(f"{meta_path}: the map prior's canvas ({canvas.height_px}x{canvas.width_px} px) does not match "
                        f"the satellite image ({px.shape[0]}x{px.shape[1]} px); the log was modified, record it again")
-    sat = GeoRaster(np.ascontiguousarray(px[..., ::-1]), canvas, geo)
+    sat = GeoRaster(np.ascontiguousarray(px[..., ::-1]), canvas, geo, None if ce90_m is None else float(ce90_m))
     return sat, route
 
 

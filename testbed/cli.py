@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import sys
 import time
@@ -105,8 +106,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from testbed.sources import LogSource
 
     out = _check_out(Path(args.out), args.force)
-    experiment = Experiment(LogSource(Path(args.log)), select_methods(args.method), out, cache_dir=_cache_dir(args),
-                            pipeline_overrides=_preset(args), progress=True, command=_command_line(args))
+    experiment = Experiment(LogSource(Path(args.log), args.map_ce90_m), select_methods(args.method), out,
+                            cache_dir=_cache_dir(args), pipeline_overrides=_preset(args), progress=True,
+                            command=_command_line(args))
     print(experiment.run().summary())
     return 0
 
@@ -142,7 +144,8 @@ def cmd_localize(args: argparse.Namespace) -> int:
     from testbed.experiment import Experiment
     from testbed.sources import BagSource
 
-    source = BagSource(Path(args.bag), Path(args.map), Path(args.route), topics=args.topics, calib=args.calib)
+    source = BagSource(Path(args.bag), Path(args.map), Path(args.route), topics=args.topics, calib=args.calib,
+                       map_ce90_m=args.map_ce90_m)
     try:
         import rasterio  # noqa: F401  (the --map GeoTIFF needs it: say so in one line)
     except ImportError:
@@ -226,6 +229,23 @@ def _out_args(sp: argparse.ArgumentParser, what: str, default: str | None = None
                     help=f"replace an existing, non-empty {what} (default: refuse)")
 
 
+def _ce90_m(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 <= value < 1e4:  # NaN fails too
+        raise argparse.ArgumentTypeError(f"{text!r} is not a distance in metres (0 or more, e.g. 3.5)")
+    return value
+
+
+def _map_accuracy_arg(sp: argparse.ArgumentParser, default_text: str) -> None:
+    sp.add_argument("--map-ce90-m", type=_ce90_m, metavar="M",
+                    help="the satellite map's horizontal accuracy as its producer states it, CE90 in metres (e.g. "
+                         "WorldView-3 without ground control: 3.5); added to every stated covariance "
+                         f"(default: {default_text})")
+
+
 def _method_args(sp: argparse.ArgumentParser, choices: tuple[str, ...]) -> None:
     sp.add_argument("--method", choices=choices, default="simimappose",
                     help="localization method, or all of them (default: simimappose)")
@@ -253,6 +273,7 @@ def _bag_parsers(sub, method_choices: tuple[str, ...]) -> None:
     lz.add_argument("--topics", metavar="TOPICS.toml",
                     help="topic names and LiDAR field conventions (default: ouster-ros /ouster/points, /imu/data, "
                          "/gnss/fix, /gnss/heading, /cameras/*/image_raw/compressed)")
+    _map_accuracy_arg(lz, "none declared")
     _method_args(lz, method_choices)
     _out_args(lz, "results directory")
     lz.set_defaults(func=cmd_localize)
@@ -280,6 +301,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     rp = sub.add_parser("replay", help="localize a recorded sensor log (no simulator needed)")
     rp.add_argument("log", help="sensor log directory written by `simimap record`")
+    _map_accuracy_arg(rp, "the log's own, which `simimap record` writes")
     _method_args(rp, method_choices)
     _out_args(rp, "results directory")
     rp.set_defaults(func=cmd_replay)

@@ -256,6 +256,14 @@ class _Recording:
     any (scene name, night, initial error), and the georeference of its map prior (read on first use)."""
 
     _satellite: GeoRaster | None = None
+    map_ce90_m: float | None = None  # the map's horizontal accuracy as the user states it (--map-ce90-m)
+
+    def _declared(self, satellite: GeoRaster) -> GeoRaster:
+        """The satellite map with the user's stated accuracy, where one was given (it replaces the map's own)."""
+        if self.map_ce90_m is not None:
+            satellite = dataclasses.replace(satellite, ce90_m=self.map_ce90_m)
+        self._satellite = satellite
+        return satellite
 
     def _from_metadata(self, metadata: dict[str, Any], path: Path, error: type[Exception]) -> None:
         self.logged, self.initial_error = logged_scenario(metadata, path, error)
@@ -276,14 +284,15 @@ class LogSource(_Recording):
     """A sensor log on disk (simimap/logio.py): a simulated one carries its scenario and seed in its
     metadata and replays with the live run's initial error; a real one starts at its first GNSS fix."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, map_ce90_m: float | None = None) -> None:
         self.path = Path(path)
+        self.map_ce90_m = map_ce90_m
         self.log = read_log(self.path)
         self._from_metadata(self.log.metadata, self.path, LogError)
 
     def map_prior(self) -> tuple[GeoRaster, np.ndarray]:
-        self._satellite, route = prior_from_log(self.log)
-        return self._satellite, route
+        satellite, route = prior_from_log(self.log)
+        return self._declared(satellite), route
 
     def expected_frames(self) -> int:
         return len(self.log)
@@ -310,8 +319,10 @@ class BagSource(_Recording):
     moved from its own map frame (custom data `simimap.geo`; none: UTM) into the GeoTIFF's."""
 
     def __init__(self, bag_path: Path, map_path: Path, route_path: Path, topics: Path | None = None,
-                 calib: Path | None = None) -> None:
+                 calib: Path | None = None, map_ce90_m: float | None = None) -> None:
         from simimap.rosbag import BagError, load_calibration, load_topic_config, open_bag
+
+        self.map_ce90_m = map_ce90_m
 
         self.paths = {"bag": Path(bag_path), "map": Path(map_path), "route": Path(route_path),
                       "topics": topics and Path(topics), "calib": calib and Path(calib)}
@@ -322,8 +333,8 @@ class BagSource(_Recording):
     def map_prior(self) -> tuple[GeoRaster, np.ndarray]:
         from simimap.gis import read_geotiff, read_route_geojson
 
-        self._satellite = read_geotiff(self.paths["map"])
-        return self._satellite, read_route_geojson(self.paths["route"], self._satellite.geo)
+        satellite = self._declared(read_geotiff(self.paths["map"]))
+        return satellite, read_route_geojson(self.paths["route"], satellite.geo)
 
     def expected_frames(self) -> int:
         return len(self.bag)

@@ -65,10 +65,14 @@ def _scan(f: Frame, points: np.ndarray) -> Frame:
     return dataclasses.replace(f, scan=LidarScan(s.t_s, points, s.t_point_s[:n], s.ring[:n]))
 
 
+def _edit_json(path: Path, edit: Callable[[dict], None]) -> None:
+    data = json.loads(path.read_text())
+    edit(data)
+    path.write_text(json.dumps(data))
+
+
 def _edit_header(log_dir: Path, edit: Callable[[dict], None]) -> None:
-    header = json.loads((log_dir / HEADER).read_text())
-    edit(header)
-    (log_dir / HEADER).write_text(json.dumps(header))
+    _edit_json(log_dir / HEADER, edit)
 
 
 def _frame_file(log_dir: Path, i: int) -> Path:
@@ -105,6 +109,7 @@ LOG_DAMAGE: dict[str, Callable[[Path], object]] = {
     "header_bad_calibration": lambda d: _edit_header(d, lambda h: h["rig"].update(T_base_imu=np.eye(3).tolist())),
     "metadata_incomplete": lambda d: _edit_header(d, lambda h: h["metadata"]["scenario"].pop("init")),
     "prior_garbage": lambda d: (d / "attachments" / "prior.json").write_bytes(b"\x00\xff garbage"),
+    "prior_ce90_negative": lambda d: _edit_json(d / "attachments" / "prior.json", lambda m: m.update(ce90_m=-1.0)),
     "prior_image_garbage": lambda d: (d / "attachments" / "satellite.png").write_bytes(b"not a png"),
     "all_scans_nan": lambda d: _rewrite(d, lambda i, f: _nan_scan(f)),
     "all_scans_empty": lambda d: _rewrite(d, lambda i, f: _scan(f, np.zeros((0, 3)))),

@@ -18,6 +18,7 @@ from sim.realism.georegistration import (
     GeoregistrationConfig,
     draw_displacement,
     rigid_displacement,
+    stated_ce90_m,
     warp_raster,
 )
 from sim.realism.map_config import MapRealismConfig, effect_rng
@@ -186,6 +187,32 @@ def test_field_satellite_misregistered_but_claims_true_frame(smoke):
     (dc, dr), _ = cv2.phaseCorrelate(g0, g1)
     np.testing.assert_allclose([dc, dr], shift_px, atol=0.5)
     assert np.hypot(*shift_px) > 2.0
+
+
+@pytest.mark.parametrize(("cfg", "rel"), [
+    (GeoregistrationConfig(enabled=True), 0.05),
+    (GeoregistrationConfig(enabled=True, offset_std_m=0.5, warp_rms_m=1.5), 0.05),
+    # a rotation's displacement grows with the distance from the centre: heavier-tailed than the circular normal
+    # that a CE90 describes, so the statement is 9 % short here
+    (GeoregistrationConfig(enabled=True, offset_std_m=0.2, warp_rms_m=0.2, rotation_std_deg=0.05), 0.12),
+])
+def test_stated_accuracy_is_the_drawn_misregistrations_ce90(cfg, rel):
+    """The CE90 a field map states is the 90th percentile of the displacement its own section draws: over many
+    draws (seeds), at points spread over the canvas."""
+    canvas = MapCanvas(-1000.0, 1000.0, 1.0, 2000, 2000)
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(-1000.0, 1000.0, (50, 2))
+    d = np.concatenate([draw_displacement(canvas, cfg, np.random.default_rng(s)).at(pts) for s in range(400)])
+    measured = np.percentile(np.linalg.norm(d, axis=1), 90)
+    assert stated_ce90_m(cfg, canvas) == pytest.approx(measured, rel=rel)
+    assert stated_ce90_m(cfg.model_copy(update={"enabled": False}), canvas) is None
+
+
+def test_field_map_states_its_accuracy_and_the_exact_map_none(smoke):
+    assert satellite_map(smoke).ce90_m is None
+    only_geo = MapRealismConfig(georegistration=GeoregistrationConfig(enabled=True))
+    sat = satellite_map(smoke, only_geo)
+    assert sat.ce90_m == pytest.approx(stated_ce90_m(only_geo.georegistration, sat.canvas)) and sat.ce90_m > 2.0
 
 
 def test_planned_route_is_drawn_on_the_misregistered_map(smoke):

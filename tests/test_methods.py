@@ -119,6 +119,19 @@ def test_deterministic_given_seed(drive):
     assert [e.pose for e in a] == [e.pose for e in b]
 
 
+def test_stated_covariance_adds_the_maps_stated_accuracy_and_nothing_else(drive):
+    prior, start, seq = drive
+    ce90_m = 2.5
+    declared = dataclasses.replace(prior, satellite=dataclasses.replace(prior.satellite, ce90_m=ce90_m))
+    a = _run(ColorMapPose(prior, MethodConfig(seed=3)), start, seq[:15])[0]
+    b = _run(ColorMapPose(declared, MethodConfig(seed=3)), start, seq[:15])[0]
+    var_m2 = (ce90_m / np.sqrt(2.0 * np.log(10.0))) ** 2  # CE90 = 2.146 sigma per axis
+    assert [e.pose for e in a] == [e.pose for e in b]  # the belief is untouched: only what it states grows
+    for ea, eb in zip(a, b, strict=True):
+        np.testing.assert_allclose(eb.cov_xy_yaw - ea.cov_xy_yaw, np.diag([var_m2, var_m2, 0.0]), atol=1e-12)
+    assert [e.health for e in a] == [e.health for e in b]
+
+
 def test_coarse_scan_initialization(drive):
     """Without GNSS, a dense scan around a poor prior (12 m off) finds the pose before the filter starts."""
     prior, start, seq = drive

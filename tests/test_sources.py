@@ -82,3 +82,14 @@ def test_realism_override_switches_the_whole_profile():
     assert args.realism == "ideal"
     with pytest.raises(SystemExit):
         build_parser().parse_args(["run", "smoke", "--realism", "exact", "--out", "x"])
+
+
+def test_a_recorded_map_states_its_accuracy_and_the_user_can_restate_it(tiny_log):
+    from sim.realism.config import RealismConfig
+    from sim.realism.georegistration import stated_ce90_m
+
+    satellite, _ = LogSource(tiny_log).map_prior()  # smoke, field profile: a misregistered map
+    expected = stated_ce90_m(RealismConfig().map_realism.georegistration, satellite.canvas)
+    assert expected is not None and satellite.ce90_m == pytest.approx(expected)
+    restated, _ = LogSource(tiny_log, map_ce90_m=4.0).map_prior()  # --map-ce90-m
+    assert restated.ce90_m == 4.0 and np.array_equal(restated.pixels, satellite.pixels)

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from sim.realism.map_config import GeoregistrationConfig
-from simimap.geo import GeoRaster, MapCanvas
+from simimap.geo import CE90_PER_SIGMA, GeoRaster, MapCanvas
 
 WARP_MODES = 6  # sinusoidal modes per axis: enough to look random, few enough to stay smooth
 
@@ -103,6 +103,20 @@ def _on_canvas(field: Displacement | ComposedDisplacement, canvas: MapCanvas) ->
         xy = np.stack(np.meshgrid(xs, y), axis=-1)
         out[r0 : r0 + len(y)] = field.at(xy)
     return out
+
+
+def stated_ce90_m(cfg: GeoregistrationConfig, canvas: MapCanvas) -> float | None:
+    """The horizontal accuracy (CE90, m) a producer of this map would state: that of the misregistration the
+    section draws (offset, warp and rotation per axis, their variances summed: a rotation theta about the
+    canvas centre moves a point r from it by theta r, with mean r^2 = (W^2 + H^2) / 12 over the canvas, half of
+    it per axis). None when the section is off (an exact map declares nothing). A misregistration fault
+    (sim.faults) is an error beyond what the producer states, so it does not enter."""
+    if not cfg.enabled:
+        return None
+    theta = math.radians(cfg.rotation_std_deg)
+    width_m, height_m = canvas.width_px * canvas.m_per_px, canvas.height_px * canvas.m_per_px
+    var_axis = cfg.offset_std_m**2 + cfg.warp_rms_m**2 + theta**2 * (width_m**2 + height_m**2) / 24.0
+    return CE90_PER_SIGMA * math.sqrt(var_axis)
 
 
 def rigid_displacement(

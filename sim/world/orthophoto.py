@@ -284,7 +284,8 @@ def satellite_map(world: World, map_realism: MapRealismConfig | None = None) -> 
 
     It shows the world at capture time (world.at_capture(): trails since overgrown, no new tracks or puddles).
     map_realism (sim.realism.map_config; None: the scenario's, `scenario.realism.map_realism`): its satellite and
-    georegistration sections make it a field-grade product (another sensor and day, misregistered), see
+    georegistration sections make it a field-grade product (another sensor and day, misregistered, with the
+    accuracy its producer would state: sim.realism.georegistration.stated_ce90_m), see
     sim.realism.satellite.field_satellite_map; both off (the ideal profile) give the exact image. With
     satellite.geotiff_path set, the real orthophoto is read instead (needs the `geotiff` extra) and map_realism
     does not apply (a real image has its own). A map_misregistration fault of the scenario (sim.faults) moves the
@@ -299,9 +300,11 @@ def satellite_map(world: World, map_realism: MapRealismConfig | None = None) -> 
         season = sc.satellite.model_copy(update={"capture_season": Season(fault.capture_season)})
         world = dataclasses.replace(world, scenario=sc.model_copy(update={"satellite": season}))
     if not is_exact_render(world, map_realism):
-        from sim.realism.satellite import field_satellite_map  # noqa: PLC0415 (sim.realism imports this module)
+        from sim.realism.georegistration import stated_ce90_m  # noqa: PLC0415 (sim.realism imports this module)
+        from sim.realism.satellite import field_satellite_map  # noqa: PLC0415
 
-        return field_satellite_map(world, map_realism)
+        sat = field_satellite_map(world, map_realism)
+        return dataclasses.replace(sat, ce90_m=stated_ce90_m(map_realism.georegistration, sat.canvas))
     return render_satellite(world.at_capture(), IDEAL_LOOK)
 
 

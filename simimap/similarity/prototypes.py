@@ -135,7 +135,9 @@ def road_similarity(features: np.ndarray, prototypes: np.ndarray) -> np.ndarray:
     if len(prototypes) == 0:
         return np.zeros((h, w), np.float32)
     flat = features.reshape(f, h * w)
-    dots = _unit(prototypes).astype(np.float32) @ flat  # (K, HW)
+    # einsum's own loop, not BLAS: OpenBLAS's sgemm for a (K,F) x (F,HW) product splits its work by the thread
+    # count, so `@` gave features whose last bits (and metrics at 1e-9 m) differ at 1 and at 2 threads
+    dots = np.einsum("kf,fp->kp", _unit(prototypes).astype(np.float32), flat)  # (K, HW)
     norms = np.sqrt(np.einsum("ij,ij->j", flat, flat)) + _EPS
     return np.clip(dots.max(axis=0) / norms, 0.0, 1.0).reshape(h, w).astype(np.float32)
 
