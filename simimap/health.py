@@ -110,6 +110,11 @@ class HealthEvidence:
     since_odom_fault_s: float = math.inf  # time since the odometry last reported not OK (inf: never)
     frame_gap_s: float = 0.0  # time since the previous frame
     route_distance_m: float = math.nan  # window mean of the estimate's distance to the planned route
+    # the NCC peak's curvature (NCC per m^2; vehicle frame, x forward, y left): minus the Hessian of the quadratic
+    # through the window means of the NCC at the estimate and at its 8 probes (`peak_curvature`); NaN: no probes
+    curvature_xx_per_m2: float = math.nan
+    curvature_xy_per_m2: float = math.nan
+    curvature_yy_per_m2: float = math.nan
 
     def as_row(self) -> dict[str, float]:
         return dataclasses.asdict(self)
@@ -145,6 +150,22 @@ def probe_poses(pose: Pose2, offset_m: float) -> np.ndarray:
     return np.column_stack([pose.x_m + offset_m * np.cos(a), pose.y_m + offset_m * np.sin(a), np.full(8, pose.yaw_rad)])
 
 
+def _curvature_fit(offset_m: float) -> np.ndarray:
+    """Least-squares map from the NCC at (estimate, 8 probes) to (c, gx, gy, hxx, hxy, hyy) of
+    NCC(d) = c + g.d - 1/2 d' H d, d in the vehicle frame (probe_poses' order)."""
+    a = np.arange(8) * (np.pi / 4.0)
+    d = np.vstack([[0.0, 0.0], offset_m * np.column_stack([np.cos(a), np.sin(a)])])
+    x, y = d[:, 0], d[:, 1]
+    return np.linalg.pinv(np.column_stack([np.ones(9), x, y, -0.5 * x * x, -x * y, -0.5 * y * y]))
+
+
+def peak_curvature(ncc_est: float, ncc_probes: np.ndarray, offset_m: float) -> tuple[float, float, float]:
+    """(hxx, hxy, hyy), NCC per m^2: the curvature of the NCC surface at the estimate from its value there and
+    at the 8 probes offset_m around it (a quadratic fitted by least squares; positive: the NCC falls away)."""
+    *_, hxx, hxy, hyy = _curvature_fit(offset_m) @ np.concatenate([[ncc_est], ncc_probes])
+    return float(hxx), float(hxy), float(hyy)
+
+
 @dataclass(frozen=True)
 class MatchEvidence:
     """What one image update tells: the particles' NCC (N,), N_eff / N before resampling, the NCC at the
@@ -178,6 +199,7 @@ class EvidenceTracker:
         self._match: dict[str, deque[tuple[float, float]]] = {
             k: deque() for k in ("n_eff", "ncc_est", "deficit", "contrast", "uniqueness", "observed", "route")
         }
+        self._probes: deque[tuple[float, np.ndarray]] = deque()  # (t_s, NCC at the estimate and its 8 probes)
         self._motion: deque[tuple[float, Pose2, Pose2, float]] = deque()  # (t_s, estimate, odometry pose, std_m)
         self._corr: deque[tuple[float, float]] = deque()
         self._t_prev_s: float | None = None
@@ -197,6 +219,8 @@ class EvidenceTracker:
         }
         for k, v in values.items():
             self._match[k].append((float(t_s), float(v)))
+        if len(probes) == 8 and math.isfinite(m.ncc_est):
+            self._probes.append((float(t_s), np.concatenate([[m.ncc_est], probes])))
 
     def add_observed(self, t_s: float, observed_fraction: float) -> None:
         """A BEV too sparse for an image update still counts towards the observed fraction."""
@@ -227,8 +251,12 @@ class EvidenceTracker:
         self._t_prev_s = float(t_s)
         if odom_health is not Health.OK:
             self._t_odom_fault_s = float(t_s)
-        for items in self._match.values():
+        for items in (*self._match.values(), self._probes):
             _trim(items, t_s - cfg.match_window_s)
+        curvature = (math.nan,) * 3
+        if self._probes:
+            mean = np.mean([v for _, v in self._probes], axis=0)
+            curvature = peak_curvature(mean[0], mean[1:], cfg.probe_offset_m)
         _trim(self._corr, t_s - cfg.motion_window_s)
         std = float(np.sqrt(max(np.linalg.eigvalsh(np.asarray(cov)[:2, :2]).max(), 0.0)))
         disagree = excess = math.nan
@@ -246,6 +274,7 @@ class EvidenceTracker:
             observed_fraction=w["observed"], odom_disagree_m=disagree, odom_excess_m=excess,
             path_corr_m=float(sorted(v for _, v in self._corr)[-2]) if len(self._corr) >= 2 else 0.0,
             since_odom_fault_s=float(t_s) - self._t_odom_fault_s, frame_gap_s=gap, route_distance_m=w["route"],
+            curvature_xx_per_m2=curvature[0], curvature_xy_per_m2=curvature[1], curvature_yy_per_m2=curvature[2],
         )
 
 

@@ -23,7 +23,7 @@ import numpy as np
 from pydantic import Field
 
 from simimap.config import Config
-from simimap.geo import GeoRaster, gnss_pose_map
+from simimap.geo import GeoRaster, ce90_variance_m2, gnss_pose_map
 from simimap.health import (
     EvidenceTracker,
     HealthConfig,
@@ -55,7 +55,7 @@ from simimap.types import (
     compose_poses,
     pose2_from_matrix,
 )
-from simimap.uncertainty import StatedCovariance, UncertaintyConfig
+from simimap.uncertainty import UncertaintyConfig, stated_covariance
 
 log = logging.getLogger(__name__)
 
@@ -151,8 +151,7 @@ class _MatchingMethod:
         self._matcher: NccMatcher | None = None
         self.path_matcher = PathMatcher(np.asarray(prior.route_xy_map_m, float), self.cfg.path_matching)
         self._route_distance = RouteDistance(prior.route_xy_map_m)
-        # the covariance it states: the cloud's plus the match's own and the map's stated error (simimap.uncertainty)
-        self._stated = StatedCovariance(self.cfg.uncertainty, self.cfg.health.probe_offset_m, prior.satellite.ce90_m)
+        self._map_var_m2 = ce90_variance_m2(prior.satellite.ce90_m)  # the map's stated error (simimap.uncertainty)
         self.pf: ParticleFilter | None = None
 
     # -- subclass hooks --
@@ -176,7 +175,6 @@ class _MatchingMethod:
         self.path_matcher.reset()
         self._evidence = EvidenceTracker(self.cfg.health)
         self._health = HealthStateMachine(self.cfg.health)
-        self._stated.reset()
         self._raw_health = Health.OK
         self._dead_reckoning = DeadReckoning(init_pose_map, t_s)
         self._t_search_s = -np.inf
@@ -205,8 +203,9 @@ class _MatchingMethod:
         self._raw_health = raw
         if self._odom_pose is not None:
             self._dead_reckoning.update(frame.t_s, pose, self._odom_pose, health is Health.OK)
-        return Estimate(frame.t_s, pose, self._stated(frame.t_s, pose, cov), health,
-                        evidence={**ev.as_row(), "reason": reason})
+        stated = stated_covariance(cov, ev, pose, self.cfg.uncertainty, self.cfg.health.probe_offset_m,
+                                   self._map_var_m2)
+        return Estimate(frame.t_s, pose, stated, health, evidence={**ev.as_row(), "reason": reason})
 
     def pop_stage_seconds(self) -> dict[str, float]:
         return self._timer.pop()
@@ -289,7 +288,6 @@ class _MatchingMethod:
         if probe_ncc is not None:
             self._evidence.add_match(bev.t_s, MatchEvidence(self.pf.last_ncc, self.pf.last_n_eff_fraction,
                                                             float(probe_ncc[0]), probe_ncc[1:], float(observed.mean())))
-            self._stated.add_match(bev.t_s, float(probe_ncc[0]), probe_ncc[1:])
 
     def _update_filter(self, image: np.ndarray, observed: np.ndarray, bev: BevImage) -> np.ndarray | None:
         """Eqs. 5-6: weight the particles by the NCC of their map patch with the BEV image. Returns, when the

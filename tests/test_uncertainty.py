@@ -1,5 +1,5 @@
-"""The stated covariance (simimap.uncertainty): the Laplace approximation of the NCC surface around the estimate,
-the map's stated error, and nothing else."""
+"""The stated covariance (simimap.uncertainty): the Laplace approximation of the NCC peak (its curvature from the
+health's probes, simimap.health.peak_curvature), the map's stated error, and nothing else."""
 
 from __future__ import annotations
 
@@ -8,12 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from simimap.geo import CE90_PER_SIGMA
-from simimap.health import probe_poses
+from simimap.geo import CE90_PER_SIGMA, ce90_variance_m2
+from simimap.health import HealthConfig, HealthEvidence, peak_curvature, probe_poses
 from simimap.types import Pose2
-from simimap.uncertainty import StatedCovariance, UncertaintyConfig, laplace_covariance
+from simimap.uncertainty import UncertaintyConfig, match_covariance, stated_covariance
 
 OFFSET_M = 3.0
+NAN = math.nan
 
 
 def _probes_of(surface, pose: Pose2) -> tuple[float, np.ndarray]:
@@ -22,49 +23,61 @@ def _probes_of(surface, pose: Pose2) -> tuple[float, np.ndarray]:
     return surface(np.array([pose.x_m, pose.y_m])), np.array([surface(p[:2]) for p in probes])
 
 
-def test_a_quadratic_surface_gives_temperature_times_its_inverse_curvature():
-    H = np.array([[0.004, 0.001], [0.001, 0.02]])  # vehicle frame: flat along the track, steep across
-    g = np.array([0.002, -0.001])
-    centre, probes = _probes_of(lambda d: 0.6 + g @ d - 0.5 * d @ H @ d, Pose2(0.0, 0.0, 0.0))
-    T = 0.01
-    np.testing.assert_allclose(laplace_covariance(centre, probes, OFFSET_M, T), T * np.linalg.inv(H), rtol=1e-9)
+def _evidence(hxx: float, hxy: float, hyy: float) -> HealthEvidence:
+    return HealthEvidence(0.0, 0.1, 0.0, *([NAN] * 9), curvature_xx_per_m2=hxx, curvature_xy_per_m2=hxy,
+                          curvature_yy_per_m2=hyy)
 
 
-def test_a_flat_or_falling_direction_is_known_to_the_probe_spacing_only():
-    # rises along x (no peak there), falls across: x gets offset^2, y T / h
-    centre, probes = _probes_of(lambda d: 0.5 + 0.001 * d[0] ** 2 - 0.01 * d[1] ** 2, Pose2(0.0, 0.0, 0.0))
-    cov = laplace_covariance(centre, probes, OFFSET_M, 0.01)
-    np.testing.assert_allclose(np.diag(cov), [OFFSET_M**2, 0.01 / 0.02], rtol=1e-9)
-    assert abs(cov[0, 1]) < 1e-12
-
-
-def test_the_match_covariance_turns_with_the_vehicle():
+def test_peak_curvature_recovers_a_quadratic_in_the_vehicle_frame():
     yaw = math.radians(30.0)
     pose = Pose2(10.0, -4.0, yaw)
     rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
-    H_body = np.diag([0.004, 0.02])
+    H_body = np.array([[0.004, 0.001], [0.001, 0.02]])  # flat along the track, steep across
     H_map = rot @ H_body @ rot.T
-    c = np.array([pose.x_m, pose.y_m])
-    centre, probes = _probes_of(lambda p: 0.6 - 0.5 * (p - c) @ H_map @ (p - c), pose)
-    stated = StatedCovariance(UncertaintyConfig(match_temperature=0.01), OFFSET_M, None)
-    stated.add_match(1.0, centre, probes)
-    np.testing.assert_allclose(stated.match_covariance(1.0, yaw), 0.01 * np.linalg.inv(H_map), rtol=1e-9)
+    c, g = np.array([pose.x_m, pose.y_m]), np.array([0.002, -0.001])
+    centre, probes = _probes_of(lambda p: 0.6 + g @ (p - c) - 0.5 * (p - c) @ H_map @ (p - c), pose)
+    np.testing.assert_allclose(peak_curvature(centre, probes, OFFSET_M), [0.004, 0.001, 0.02], atol=1e-12)
 
 
-def test_stated_is_cloud_plus_map_plus_match_and_the_window_forgets():
+def test_the_match_covariance_is_temperature_over_curvature_turned_into_the_map_frame():
+    T, yaw = 0.01, math.radians(30.0)
+    rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+    H_body = np.array([[0.004, 0.001], [0.001, 0.02]])
+    cov = match_covariance(_evidence(0.004, 0.001, 0.02), yaw, T, OFFSET_M)
+    np.testing.assert_allclose(cov, rot @ (T * np.linalg.inv(H_body)) @ rot.T, rtol=1e-9)
+
+
+def test_a_flat_or_falling_direction_is_known_to_the_probe_spacing_only():
+    cov = match_covariance(_evidence(-0.002, 0.0, 0.02), 0.0, 0.01, OFFSET_M)  # rises along x, falls across
+    np.testing.assert_allclose(cov, np.diag([OFFSET_M**2, 0.01 / 0.02]), atol=1e-12)
+    np.testing.assert_allclose(match_covariance(_evidence(NAN, NAN, NAN), 0.3, 0.01, OFFSET_M),
+                               OFFSET_M**2 * np.eye(2))  # no probes in the window
+
+
+def test_stated_is_cloud_plus_map_plus_match():
     cloud = np.diag([0.04, 0.09, 1e-4])
     ce90_m = 2.5
-    off = StatedCovariance(UncertaintyConfig(), OFFSET_M, ce90_m)
-    var = (ce90_m / CE90_PER_SIGMA) ** 2
-    np.testing.assert_allclose(off(0.0, Pose2(0, 0, 0), cloud), cloud + np.diag([var, var, 0.0]))
-    on = StatedCovariance(UncertaintyConfig(match_temperature=0.01, window_s=5.0), OFFSET_M, None)
-    centre, probes = _probes_of(lambda d: 0.6 - 0.5 * d @ np.diag([0.01, 0.02]) @ d, Pose2(0, 0, 0))
-    on.add_match(0.0, centre, probes)
-    np.testing.assert_allclose(on(1.0, Pose2(0, 0, 0), cloud)[:2, :2], cloud[:2, :2] + np.diag([1.0, 0.5]), atol=1e-12)
-    # no image update for longer than the window: the probes' spacing in every direction
-    np.testing.assert_allclose(on(6.0, Pose2(0, 0, 0), cloud)[:2, :2], cloud[:2, :2] + OFFSET_M**2 * np.eye(2),
-                               atol=1e-12)
-    assert on(6.0, Pose2(0, 0, 0), cloud)[2, 2] == cloud[2, 2]
+    var = ce90_variance_m2(ce90_m)
+    assert var == pytest.approx((ce90_m / CE90_PER_SIGMA) ** 2) and ce90_variance_m2(None) == 0.0
+    ev = _evidence(0.01, 0.0, 0.02)
+    off = stated_covariance(cloud, ev, Pose2(0, 0, 0), UncertaintyConfig(), OFFSET_M, var)
+    np.testing.assert_allclose(off, cloud + np.diag([var, var, 0.0]))
+    on = stated_covariance(cloud, ev, Pose2(0, 0, 0), UncertaintyConfig(match_temperature=0.01), OFFSET_M, 0.0)
+    np.testing.assert_allclose(on, cloud + np.diag([1.0, 0.5, 0.0]), atol=1e-12)
+
+
+def test_the_window_of_probes_gives_the_evidence_its_curvature():
+    from simimap.health import EvidenceTracker, MatchEvidence
+
+    tracker = EvidenceTracker(HealthConfig(probe_offset_m=OFFSET_M, match_window_s=5.0))
+    pose = Pose2(0.0, 0.0, 0.0)
+    centre, probes = _probes_of(lambda d: 0.6 - 0.5 * d @ np.diag([0.01, 0.03]) @ d, pose)
+    tracker.add_match(0.0, MatchEvidence(np.array([centre]), 1.0, centre, probes, 0.5))
+    ev = tracker.evidence(1.0, pose, np.eye(3) * 0.01, None, 1.0)
+    np.testing.assert_allclose([ev.curvature_xx_per_m2, ev.curvature_xy_per_m2, ev.curvature_yy_per_m2],
+                               [0.01, 0.0, 0.03], atol=1e-12)
+    later = tracker.evidence(6.5, pose, np.eye(3) * 0.01, None, 6.5)  # the window has forgotten it
+    assert math.isnan(later.curvature_xx_per_m2)
 
 
 def test_bad_temperature_is_a_validation_error():
