@@ -84,23 +84,26 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "yaw3_path_odo": _pf(path={"trajectory_source": "odometry"}, init_yaw_deg=3.0),
     "yaw3_n300": _pf(init_yaw_deg=3.0, n_particles=300),
 }
-KEYS = ("ate_m", "lpe_m", "p95_error_m", "within_3m", "within_5m", "diverged")
+KEYS = ("ate_m", "lpe_m", "p95_error_m", "within_3m", "within_5m", "diverged", "covariance_quality",
+        "health_fraction", "health_quality")
 
 
 def run_variant(log: Path, name: str, overrides: dict[str, Any], methods: list[str], out: Path,
-                cache_root: Path | None) -> dict:
+                cache_root: Path | None, map_ce90_m: float | None = None) -> dict:
     """Replay `log` with the variant's overrides; returns its row record. With `cache_root`, the shared stages
-    (odometry, BEV, similarity) come from the log's stage cache there, recorded on the first replay."""
+    (odometry, BEV, similarity) come from the log's stage cache there, recorded on the first replay. map_ce90_m:
+    the map's stated accuracy in place of the log's (`simimap replay --map-ce90-m`)."""
     from testbed.experiment import Experiment
     from testbed.sources import LogSource
 
-    source = LogSource(log)
+    source = LogSource(log, map_ce90_m)
     t0 = time.perf_counter()
     kind = Experiment if cache_root is None else _cached_experiment(cache_root / log.name)
     # the overrides are merged key by key into the drive's config (testbed.experiment.pipeline_config)
     result = kind(source, methods, out / f"{log.name}-{name}", pipeline_overrides=overrides).run()
     return {"log": str(log), "variant": name, "overrides": overrides, "wall_s": round(time.perf_counter() - t0, 1),
-            "results": {r.method: {k: getattr(r.metrics, k) for k in KEYS} for r in result.results}}
+            "results": {r.method: {k: v for k, v in r.metrics.model_dump(mode="json").items() if k in KEYS}
+                        for r in result.results}}
 
 
 def _cached_experiment(folder: Path) -> type:
@@ -160,6 +163,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-stage-cache", action="store_true",
                     help="recompute odometry, BEV and similarity on every replay (default: cache them per log in "
                     "OUT/stage_cache: benchmarks/stage_cache.py)")
+    ap.add_argument("--map-ce90-m", type=float, default=None,
+                    help="the map's stated accuracy (CE90, m) in place of the logs' own (default: theirs)")
     args = ap.parse_args(argv)
     variants = dict(VARIANTS)
     for spec in args.variant:
@@ -176,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
             if path.exists():
                 continue
             record = run_variant(log, name, variants[name], args.methods.split(","), args.out / "runs",
-                                 None if args.no_stage_cache else args.out / "stage_cache")
+                                 None if args.no_stage_cache else args.out / "stage_cache", args.map_ce90_m)
             tmp = path.with_suffix(".tmp")
             tmp.write_text(json.dumps(record, indent=2))
             tmp.replace(path)  # a row file is whole or absent

@@ -63,7 +63,8 @@ def load_runs(root: Path) -> list[dict[str, Any]]:
         # a column the run did not record (an older run) is left at the field's default
         ev = [HealthEvidence(t_s=float(t[i]), **{k: float(cols[k][i]) for k in EVIDENCE_FIELDS if k in cols})
               for i in range(len(t))]
-        runs.append({"run": d.parent.name, "method": d.name, "evidence": ev, "errors": err, "health": health})
+        runs.append({"run": d.parent.name, "method": d.name, "dir": d, "evidence": ev, "errors": err,
+                     "health": health})
     return runs
 
 
