@@ -41,8 +41,8 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     "no_frame_gap": {"lost_frame_gap_s": None},
     "recover_5": {"recover_s": 5.0},
     "recover_20": {"recover_s": 20.0},
-    "degraded_lost_3": {"lost_after_degraded_s": 3.0},
-    "degraded_lost_6": {"lost_after_degraded_s": 6.0},
+    "degraded_lost_100m": {"lost_after_degraded_m": 100.0},
+    "degraded_lost_600m": {"lost_after_degraded_m": 600.0},
 }
 
 

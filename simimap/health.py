@@ -11,7 +11,9 @@ thresholds can be chosen offline on recorded evidence (the results' `estimate_he
    rules read their means over `HealthConfig.match_window_s`.
 2. `raw_health(evidence, cfg)`: the worst level any rule gives this frame, with the rule's name; then
    `HealthStateMachine` adds hysteresis: a worse level is taken at once; DEGRADED clears to OK after
-   `clear_s` of OK evidence; LOST stays LOST until the evidence has been OK for `recover_s`.
+   `clear_s` of OK evidence; LOST stays LOST until the evidence has been OK for `recover_s`; DEGRADED evidence
+   over `lost_after_degraded_m` of driving without a break is LOST (the filter coasts on the odometry, whose
+   drift grows with distance, not with time).
 """
 
 from __future__ import annotations
@@ -85,8 +87,12 @@ class HealthConfig(Config):
     # -- hysteresis --
     clear_s: float = Field(1.0, ge=0.0)  # DEGRADED -> OK after the evidence has been OK this long
     recover_s: float = Field(20.0, ge=0.0)  # LOST -> OK only after the evidence has been OK this long
-    # DEGRADED evidence without a break for this long (s) is LOST: a weak filter that stays weak drifts off
-    lost_after_degraded_s: float | None = 6.0
+    # DEGRADED evidence (weak, absent or contradicting map evidence) without a break over this much driving (m,
+    # the odometry's path) is LOST. The filter then coasts on the odometry, which drifts up to 1 % of distance in
+    # the field (issue 12's band: 0.3-1.0 %): 3 m over 300 m, on top of the ~2 m a clean match carries (the
+    # default route's ATE), past the 5 m that "lost" means. Derived from the drift band, not chosen on runs; it
+    # replaces a 6 s timer (chosen on runs) that called 44 % of a clean summer drive LOST (session 8)
+    lost_after_degraded_m: float | None = Field(300.0, gt=0.0)
 
 
 @dataclass(frozen=True)
@@ -115,6 +121,7 @@ class HealthEvidence:
     curvature_xx_per_m2: float = math.nan
     curvature_xy_per_m2: float = math.nan
     curvature_yy_per_m2: float = math.nan
+    odom_distance_m: float = math.nan  # the odometry's path length since the start (m; NaN: no odometry yet)
 
     def as_row(self) -> dict[str, float]:
         return dataclasses.asdict(self)
@@ -204,6 +211,8 @@ class EvidenceTracker:
         self._corr: deque[tuple[float, float]] = deque()
         self._t_prev_s: float | None = None
         self._t_odom_fault_s = -math.inf
+        self._odom_last: Pose2 | None = None
+        self._odom_distance_m = math.nan
 
     def add_match(self, t_s: float, m: MatchEvidence) -> None:
         """Record an image update's evidence at t_s."""
@@ -261,6 +270,12 @@ class EvidenceTracker:
         std = float(np.sqrt(max(np.linalg.eigvalsh(np.asarray(cov)[:2, :2]).max(), 0.0)))
         disagree = excess = math.nan
         if odom_pose is not None:
+            if self._odom_last is None:
+                self._odom_distance_m = 0.0
+            else:
+                self._odom_distance_m += math.hypot(odom_pose.x_m - self._odom_last.x_m,
+                                                    odom_pose.y_m - self._odom_last.y_m)
+            self._odom_last = odom_pose
             self._motion.append((float(t_s), pose, odom_pose, std))
             _trim(self._motion, t_s - cfg.motion_window_s)
             _, est0, odo0, std0 = self._motion[0]
@@ -275,6 +290,7 @@ class EvidenceTracker:
             path_corr_m=float(sorted(v for _, v in self._corr)[-2]) if len(self._corr) >= 2 else 0.0,
             since_odom_fault_s=float(t_s) - self._t_odom_fault_s, frame_gap_s=gap, route_distance_m=w["route"],
             curvature_xx_per_m2=curvature[0], curvature_xy_per_m2=curvature[1], curvature_yy_per_m2=curvature[2],
+            odom_distance_m=self._odom_distance_m,
         )
 
 
@@ -343,20 +359,21 @@ class HealthStateMachine:
     def reset(self) -> None:
         self.state = Health.OK
         self._ok_since_s: float | None = None
-        self._bad_since_s: float | None = None
+        self._bad_since_m: float | None = None
 
-    def step(self, t_s: float, raw: Health) -> Health:
-        """The health at t_s given this frame's raw level."""
+    def step(self, t_s: float, raw: Health, odom_distance_m: float = math.nan) -> Health:
+        """The health at t_s given this frame's raw level and the odometry's path length so far."""
         if raw is not Health.OK:
             self._ok_since_s = None
-            self._bad_since_s = float(t_s) if self._bad_since_s is None else self._bad_since_s
-            limit = self.cfg.lost_after_degraded_s
-            if limit is not None and float(t_s) - self._bad_since_s >= limit:
+            if self._bad_since_m is None:
+                self._bad_since_m = odom_distance_m
+            limit = self.cfg.lost_after_degraded_m
+            if limit is not None and odom_distance_m - self._bad_since_m >= limit:  # NaN (no odometry): never
                 raw = Health.LOST
             if _RANK[raw] > _RANK[self.state]:
                 self.state = raw
             return self.state
-        self._bad_since_s = None
+        self._bad_since_m = None
         if self._ok_since_s is None:
             self._ok_since_s = float(t_s)
         calm_s = float(t_s) - self._ok_since_s
@@ -371,4 +388,4 @@ def classify(evidence: list[HealthEvidence], cfg: HealthConfig, limits: SpreadLi
     """The health sequence a run with this evidence gets (the same rules and hysteresis the method runs; for
     choosing thresholds offline on recorded evidence)."""
     machine = HealthStateMachine(cfg)
-    return [machine.step(ev.t_s, raw_health(ev, cfg, limits)[0]) for ev in evidence]
+    return [machine.step(ev.t_s, raw_health(ev, cfg, limits)[0], ev.odom_distance_m) for ev in evidence]

@@ -99,7 +99,9 @@ class MethodConfig(Config):
     init_scan_yaw_deg: float = Field(2.0, ge=0.0, le=180.0)
     init_scan_yaw_step_deg: float = Field(0.5, gt=0.0)
     trajectory_window_m: float = Field(80.0, gt=0.0)  # odometry trajectory handed to BevSimilarity
-    lost_after_s: float = Field(5.0, gt=0.0)  # DEGRADED without image updates, LOST after this long
+    # no informative image update: DEGRADED after 1 s (so LOST after health.lost_after_degraded_m of driving), and
+    # LOST after this long even standing still (dead sensors: the odometry is then on its IMU alone)
+    lost_after_s: float = Field(60.0, gt=0.0)
     health: HealthConfig = HealthConfig()  # the other health rules (simimap.health)
     recovery: RecoveryConfig = RecoveryConfig()  # the global search when lost (simimap.recovery)
     uncertainty: UncertaintyConfig = UncertaintyConfig()  # the stated covariance (simimap.uncertainty)
@@ -199,7 +201,7 @@ class _MatchingMethod:
                                          odom.health, self._route_distance(pose))
             limits = SpreadLimits(self.pf_cfg.degraded_std_m, self.pf_cfg.lost_std_m, self.cfg.lost_after_s)
             raw, reason = health_rules(ev, self.cfg.health, limits)
-            health = self._health.step(frame.t_s, raw)
+            health = self._health.step(frame.t_s, raw, ev.odom_distance_m)
         self._raw_health = raw
         if self._odom_pose is not None:
             self._dead_reckoning.update(frame.t_s, pose, self._odom_pose, health is Health.OK)

@@ -30,8 +30,10 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENE_CFG = SceneConfig(corridor_m=50.0, render_radius_m=40.0)
 # frames_sha of the first 5 frames of _scenario() under the ideal profile on make_world(60 m) (cameras on), measured
 # on the code before sim.faults existed (commit 318eab9, session 7: under the field profile the frames change with
-# every new field effect, under ideal they must not): a scenario without faults must still give exactly these
-CLEAN_FRAMES_SHA256 = "fb605e588ae56569adfbf2d3b9c61b6dbc5b068c228131d8145bcbd522311f08"
+# every new field effect, under ideal they must not): a scenario without faults must still give exactly these.
+# Recomputed on 318eab9 in session 8 with the libraries of constraints.txt (the value for session 7's libraries
+# was fb605e58...)
+CLEAN_FRAMES_SHA256 = "68e7ab99c2c0a4867475c9b7c103272aac7f33550df14c4052aa4cf85fb94e06"
 
 
 def _scenario(cameras: bool = True, **overrides):

@@ -98,12 +98,16 @@ def test_hysteresis_lost_stays_lost_until_the_evidence_is_good_for_recover_s():
     assert m.step(6.5, Health.LOST) is Health.LOST  # worse at once
 
 
-def test_degraded_for_too_long_is_lost():
-    m = HealthStateMachine(HealthConfig(lost_after_degraded_s=2.0, recover_s=1.0))
-    states = [m.step(0.1 * i, Health.DEGRADED) for i in range(25)]
-    assert states[:20] == [Health.DEGRADED] * 20 and states[21:] == [Health.LOST] * 4
-    assert m.step(2.6, Health.OK) is Health.LOST and m.step(3.6, Health.OK) is Health.OK
-    assert m.step(3.7, Health.DEGRADED) is Health.DEGRADED  # the degraded clock starts again
+def test_degraded_over_too_long_a_drive_is_lost():
+    m = HealthStateMachine(HealthConfig(lost_after_degraded_m=20.0, recover_s=1.0))
+    # 0.5 m a frame: LOST once 20 m were driven on DEGRADED evidence, however long that took
+    states = [m.step(0.1 * i, Health.DEGRADED, 100.0 + 0.5 * i) for i in range(45)]
+    assert states[:40] == [Health.DEGRADED] * 40 and states[40:] == [Health.LOST] * 5
+    assert m.step(4.6, Health.OK, 123.0) is Health.LOST and m.step(5.6, Health.OK, 123.0) is Health.OK
+    assert m.step(5.7, Health.DEGRADED, 123.5) is Health.DEGRADED  # the distance counts again from here
+    # standing still on weak evidence drifts nothing: never LOST for it
+    still = HealthStateMachine(HealthConfig(lost_after_degraded_m=20.0))
+    assert {still.step(0.1 * i, Health.DEGRADED, 50.0) for i in range(1000)} == {Health.DEGRADED}
 
 
 def test_classify_replays_the_rules_with_hysteresis():

@@ -10,6 +10,7 @@ import pytest
 from synthetic_drive import ColourSimilarity, NoTruthFrame, synthetic_drive
 
 from simimap.geo import GeoRaster
+from simimap.health import HealthConfig
 from simimap.methods import (
     METHOD_PRESETS,
     METHODS,
@@ -144,10 +145,17 @@ def test_coarse_scan_initialization(drive):
 
 def test_no_bev_means_prediction_only_and_degraded_then_lost(drive):
     prior, start, seq = drive
-    method = SimiMapPose(prior, MethodConfig(), bev_similarity=ColourSimilarity())
+    cfg = MethodConfig(health=HealthConfig(lost_after_degraded_m=20.0))
+    method = SimiMapPose(prior, cfg, bev_similarity=ColourSimilarity())
     method.reset(start, 0.0)
-    hs = [method.step(f, o, None).health for f, o, _, _ in seq]
-    assert hs[5] is Health.OK and Health.DEGRADED in hs and hs[-1] is Health.LOST
+    out = [method.step(f, o, None) for f, o, _, _ in seq]
+    hs = [e.health for e in out]
+    # no image for 1 s (10 frames) is DEGRADED; 20 m of the odometry's path more on no evidence is LOST
+    first, lost = hs.index(Health.DEGRADED), hs.index(Health.LOST)
+    assert hs[5] is Health.OK and 9 <= first <= 12 and set(hs[first:lost]) == {Health.DEGRADED}
+    assert set(hs[lost:]) == {Health.LOST}
+    driven = [e.evidence["odom_distance_m"] for e in out]
+    assert driven[lost] - driven[first] >= 20.0 > driven[lost - 1] - driven[first]
 
 
 def test_map_prior_similarity_is_used(drive):

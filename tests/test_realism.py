@@ -20,8 +20,10 @@ from sim.scenario import LidarConfig, ScenarioError, load_scenario, validate_sce
 from simimap.types import CameraImage, CameraModel, ImuSamples, Modality  # noqa: E402
 
 # SHA-256 over smoke's first 50 frames (`frames_digest` below), computed on 780f88c (main before realism) with
-# `Simulation(load_scenario("smoke"))`, OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1; twice, the same digest.
-SMOKE_50_FRAMES_SHA256 = "bbcddaa684261bad0d054e350a64c66e7af6fd132fb412637d345554968fad80"
+# `Simulation(load_scenario("smoke"))`, OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1; twice, the same digest. Recomputed
+# the same way on 780f88c in session 8 with the libraries of constraints.txt (mujoco 4.2.0, numba 0.68.1, numpy
+# 2.4.6): the digest of session 4's libraries (bbcddaa6...) is not theirs; the ideal profile gives this one.
+SMOKE_50_FRAMES_SHA256 = "c5391f68fec1eb65ceee6df74ab275b2ae852e323cbf1caa887fdd2965a40d79"
 
 
 def _feed(h, a) -> None:

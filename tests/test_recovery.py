@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from synthetic_drive import ColourSimilarity, synthetic_drive
 
+from simimap.health import HealthConfig
 from simimap.methods import MethodConfig, OdometryOnly, SimiMapPose
 from simimap.particle_filter import PF_CONFIGS, ParticleSet
 from simimap.path_matching import PathCorrection
@@ -92,8 +93,8 @@ def test_dead_reckoning_follows_the_odometry_from_the_last_ok_estimate():
     assert dr.pose(ahead) == Pose2(50.0, 50.0, 0.0) and dr.radius_m(12.0, cfg) == 25.0
 
 
-def _simimap(prior, recovery: bool, seed: int = 1) -> SimiMapPose:
-    cfg = MethodConfig(seed=seed, recovery=RecoveryConfig(enabled=recovery))
+def _simimap(prior, recovery: bool, seed: int = 1, **health) -> SimiMapPose:
+    cfg = MethodConfig(seed=seed, recovery=RecoveryConfig(enabled=recovery), health=HealthConfig(**health))
     return SimiMapPose(prior, cfg, bev_similarity=ColourSimilarity())
 
 
@@ -138,10 +139,10 @@ def test_a_bad_start_is_recovered(drive):
 
 
 def test_a_search_on_a_false_alarm_keeps_a_good_estimate(drive):
-    """This drive's odometry has a 3 % scale error, so over 15 s the filter moves 2.3 m unlike it and the health
-    calls it lost at about 23 s while it is 1.5 m off: the search that follows must leave it there (its best peak
-    gains nothing on the estimate) or find the same place again."""
+    """This drive's odometry has a 3 % scale error, so over 15 s the filter moves 2.3 m unlike it: DEGRADED, and,
+    with a health that calls 10 m of that LOST, lost while it is 1.5 m off. The search that follows must leave it
+    there (its best peak gains nothing on the estimate) or find the same place again."""
     prior, start, seq = drive
-    method = _simimap(prior, recovery=True)
+    method = _simimap(prior, recovery=True, lost_after_degraded_m=10.0)
     err = _errors_m(_run_kidnapped(method, start, seq, 0, None), seq)
     assert method.recoveries and err.max() < 3.0, (method.recoveries, err[::10].round(1))
