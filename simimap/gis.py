@@ -27,6 +27,9 @@ from simimap.geo import GeoFrame, GeoRaster, MapCanvas
 MAP_ORIGIN_TAG = "SIMIMAP_MAP_ORIGIN_UTM_M"  # GDAL metadata item: "easting northing" of the map frame's origin
 # "x_min_m y_max_m": the north-west corner in the map frame, exact (UTM +- origin in float64 is off by ~1e-10 m)
 MAP_CANVAS_TAG = "SIMIMAP_MAP_CANVAS_M"
+# the map's horizontal accuracy as its producer states it, CE90 in metres (GeoRaster.ce90_m; `simimap world` writes
+# a field map's; `localize --map-ce90-m` states or overrides it)
+MAP_CE90_TAG = "SIMIMAP_CE90_M"
 
 
 # A user's orthophoto must resolve the trails: the BEV is 0.2 m/px and trails are 2.4-3.2 m wide, so above 1 m/px a
@@ -109,6 +112,21 @@ def check_covers(bounds_utm: tuple[float, float, float, float], xy_utm_m: np.nda
                          "in the same UTM zone")
 
 
+def stated_ce90_tag(tags: dict[str, str], path: Path, flag: str) -> float | None:
+    """The stated accuracy (CE90, m) of a GeoTIFF's MAP_CE90_TAG, None without one."""
+    text = tags.get(MAP_CE90_TAG)
+    if not text:
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 <= value < 1e4:  # NaN fails too
+        raise ValueError(f"{flag} {path}: tag {MAP_CE90_TAG} = {text!r} is not a distance in metres; remove the tag "
+                         "(gdal_edit.py -unsetmd) or state the accuracy with --map-ce90-m")
+    return value
+
+
 def read_geotiff(path: str | Path, flag: str = "--map") -> GeoRaster:
     """A north-up, square-pixel, 8-bit RGB(A) or grey GeoTIFF in a projected (UTM) CRS -> GeoRaster (H,W,3)."""
     path = Path(path)
@@ -131,9 +149,10 @@ def read_geotiff(path: str | Path, flag: str = "--map") -> GeoRaster:
     except ValueError:
         raise ValueError(f"{flag} {path}: tag {MAP_ORIGIN_TAG} or {MAP_CANVAS_TAG} is not two numbers; remove "
                          "the tag (gdal_edit.py -unsetmd) or rewrite the map with `simimap world`") from None
+    ce90_m = stated_ce90_tag(tags, path, flag)
     canvas = MapCanvas(x_min_m=x_min, y_max_m=y_max, m_per_px=float(a.a),
                        width_px=int(data.shape[2]), height_px=int(data.shape[1]))
-    return GeoRaster(np.ascontiguousarray(np.moveaxis(data, 0, 2)), canvas, geo)
+    return GeoRaster(np.ascontiguousarray(np.moveaxis(data, 0, 2)), canvas, geo, ce90_m)
 
 
 def read_route_geojson(path: str | Path, geo: GeoFrame) -> np.ndarray:

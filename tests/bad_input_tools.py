@@ -31,8 +31,9 @@ def assert_clean(rc: int, err: str, where: str) -> None:
 
 def write_geotiff(path: Path, px_m: float = 1.0, size: int = 64, crs: str | None = f"EPSG:{SMOKE_EPSG}",
                    dtype: str = "uint8", rotated: bool = False, offset_m: float = 0.0,
-                   cover_m: float | None = None) -> Path:
-    """A small GeoTIFF around the default scene origin; cover_m: size it to cover that many metres."""
+                   cover_m: float | None = None, tags: dict[str, str] | None = None) -> Path:
+    """A small GeoTIFF around the default scene origin; cover_m: size it to cover that many metres; tags: GDAL
+    metadata items."""
     import rasterio
     from rasterio.transform import Affine, from_origin
 
@@ -49,4 +50,6 @@ def write_geotiff(path: Path, px_m: float = 1.0, size: int = 64, crs: str | None
     with rasterio.open(path, "w", driver="GTiff", width=size, height=size, count=3, dtype=dtype, crs=crs,
                        transform=transform) as dst:
         dst.write(np.full((3, size, size), 90, dtype=dtype))
+        if tags:
+            dst.update_tags(**tags)
     return path

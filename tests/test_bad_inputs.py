@@ -42,6 +42,8 @@ MAPS: dict[str, Callable[[Path], object]] = {
     "truncated_data": lambda p: _truncated(p, 0.25, cover_m=3000.0),
     "elsewhere": lambda p: write_geotiff(p, offset_m=50_000.0),
     "not_a_tiff": lambda p: p.write_text("II* not really a TIFF\n"),
+    "ce90_garbage": lambda p: write_geotiff(p, tags={"SIMIMAP_CE90_M": "two metres"}),
+    "ce90_negative": lambda p: write_geotiff(p, tags={"SIMIMAP_CE90_M": "-1.5"}),
 }
 
 

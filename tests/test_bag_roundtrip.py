@@ -193,12 +193,14 @@ def test_localize_on_the_bag_gives_the_metrics_of_replay(trip):
             if isinstance(v, float):
                 tol = 1e-3 if method == "odometry" else (0.05 if k.endswith("_deg") else 0.02)
                 assert abs(v - b[k]) <= tol, (method, k, v, b[k])
-            elif k == "covariance_quality":  # NEES divides by covariances of mm^2 on this short run: relative;
-                # a frame near its ellipse's edge flips in or out with the map methods' cm (3 of 31 frames allowed)
+            elif k == "covariance_quality":
+                # a frame near its ellipse's edge flips in or out with the map methods' cm (3 of 31 frames allowed);
+                # the stated ellipses agree to 20 %. The mean NEES is not compared: on this unconverged 3 s run the
+                # cloud's covariance is a few mm^2, and e' P^-1 e moves by 2 |e| d / sigma^2 (several units) for a
+                # position d = 1 cm apart (session 8: ColorMapPose 4.1 vs 3.2 with every position within 2 cm)
                 assert v["frames_singular"] == b[k]["frames_singular"], method
                 assert abs(v["within_95_ellipse"] - b[k]["within_95_ellipse"]) <= 3 / a["frames"], (method, v, b[k])
-                for q in ("nees_mean", "ellipse_95_area_mean_m2"):
-                    assert b[k][q] == pytest.approx(v[q], rel=0.2), (method, q, v, b[k])
+                assert b[k]["ellipse_95_area_mean_m2"] == pytest.approx(v["ellipse_95_area_mean_m2"], rel=0.2), method
             else:
                 assert v == b[k], (method, k)
         assert (trip / "loc" / method / "trajectories.geojson").is_file()

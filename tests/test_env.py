@@ -56,10 +56,13 @@ def test_observation_contents_and_truth_only_in_info(env):
     assert valid.sum() > 100 and np.all(obs["lidar_range_m"][~valid] == 0)
     frame = env.unwrapped.frame
     assert valid.sum() == len(frame.scan.ring)
-    # The IMU slots hold the frame's samples; at rest the accelerometer reads ~ +g up.
+    # The IMU slots hold the frame's samples; just after the reset the vehicle settles on its suspension, so the
+    # accelerometer reads +g up to within that motion (0.30 m/s^2 on mujoco 4.2; 1 m/s^2 allowed).
     n = int(obs["imu_valid"].sum())
     assert n == len(frame.imu) >= 18
-    assert abs(np.linalg.norm(obs["imu_accel_m_s2"][:n], axis=1).mean() - 9.81) < 0.3
+    np.testing.assert_allclose(obs["imu_accel_m_s2"][:n], frame.imu.accel_m_s2, rtol=1e-6, atol=1e-5)
+    np.testing.assert_allclose(obs["imu_gyro_rad_s"][:n], frame.imu.gyro_rad_s, rtol=1e-6, atol=1e-6)
+    assert abs(np.linalg.norm(obs["imu_accel_m_s2"][:n], axis=1).mean() - 9.81) < 1.0
     assert obs["gnss_valid"][0] == 1 and abs(obs["gnss"][0] - frame.gnss.lat_deg) == 0
     for c in rig.cameras:
         assert obs[c.name].shape == (c.height_px, c.width_px, 3)

@@ -32,7 +32,7 @@ from sim.world.appearance import render_ground
 from sim.world.model import TrailKind, World
 from sim.world.orthophoto import TILE_PX, is_exact_render, render_orthophoto, satellite_canvas, satellite_map
 from simimap.geo import GeoFrame, GeoRaster, MapCanvas
-from simimap.gis import MAP_CANVAS_TAG, MAP_ORIGIN_TAG
+from simimap.gis import MAP_CANVAS_TAG, MAP_CE90_TAG, MAP_ORIGIN_TAG
 from simimap.types import Modality
 
 log = logging.getLogger(__name__)
@@ -84,9 +84,10 @@ class PngStreamWriter:
         self._f.close()
 
 
-def open_geotiff(path: Path, canvas: MapCanvas, geo: GeoFrame):
+def open_geotiff(path: Path, canvas: MapCanvas, geo: GeoFrame, ce90_m: float | None = None):
     """A rasterio dataset open for writing the satellite map as an RGB GeoTIFF (EPSG CRS, affine of the canvas,
-    map origin tag), or None when rasterio is not installed. Write rows with `write_geotiff_rows`; close it."""
+    map origin tag, the stated accuracy's tag when one is given), or None when rasterio is not installed. Write
+    rows with `write_geotiff_rows`; close it."""
     try:
         import rasterio
         from rasterio.transform import Affine
@@ -101,6 +102,8 @@ def open_geotiff(path: Path, canvas: MapCanvas, geo: GeoFrame):
     )
     ds.update_tags(**{MAP_ORIGIN_TAG: f"{geo.origin_easting_m!r} {geo.origin_northing_m!r}",
                       MAP_CANVAS_TAG: f"{canvas.x_min_m!r} {canvas.y_max_m!r}"})
+    if ce90_m is not None:
+        ds.update_tags(**{MAP_CE90_TAG: repr(float(ce90_m))})
     return ds
 
 
@@ -243,7 +246,7 @@ def _stream_satellite(world: World, out: Path, canvas: MapCanvas, factor: int,
         return render_orthophoto(captured, canvas.sub_canvas(c0, r0, w, h))
 
     png = PngStreamWriter(out / "satellite.png", canvas.width_px, canvas.height_px)
-    tif = open_geotiff(out / "satellite.tif", canvas, world.geo)
+    tif = open_geotiff(out / "satellite.tif", canvas, world.geo, None if real is None else real.ce90_m)
     try:
         for r0 in range(0, canvas.height_px, band):
             h = min(band, canvas.height_px - r0)

@@ -335,11 +335,12 @@ def load_geotiff(world: World, path: Path) -> GeoRaster:
         raise ImportError(
             "satellite.geotiff_path needs rasterio: pip install 'simimappose[geotiff]'"
         ) from None
-    from simimap.gis import check_covers, open_geotiff, read_bands
+    from simimap.gis import check_covers, open_geotiff, read_bands, stated_ce90_tag
 
     canvas = satellite_canvas(world)
     flag = "satellite.geotiff_path"
     with open_geotiff(path, flag) as src:  # missing, unreadable, no georeference, wrong resolution: one line
+        ce90_m = stated_ce90_tag(src.tags(), path, flag)
         epsg = src.crs.to_epsg() if src.crs else None
         if epsg != world.geo.epsg:
             raise ValueError(
@@ -357,4 +358,4 @@ def load_geotiff(world: World, path: Path) -> GeoRaster:
             out_shape=(3, canvas.height_px, canvas.width_px),
             resampling=Resampling.bilinear,
         )
-    return GeoRaster(np.ascontiguousarray(np.moveaxis(data, 0, 2)).astype(np.uint8), canvas, world.geo)
+    return GeoRaster(np.ascontiguousarray(np.moveaxis(data, 0, 2)).astype(np.uint8), canvas, world.geo, ce90_m)
