@@ -52,6 +52,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "paper": {"method": METHOD_PRESETS["paper"].model_dump(mode="json")},  # the paper exactly (--preset paper)
     "no_recovery": {"method": {"recovery": {"enabled": False}}},  # the defaults without the search when lost
     "recovery": {"method": {"recovery": {"enabled": True}}},  # the defaults with the search when lost
+    # the weight update withheld while the NCC surface is flat (peak contrast's window mean below 0.01: the health's
+    # flatness threshold, or 0.02)
+    "flat_0.01": {"method": {"ncc": {"min_peak_contrast": 0.01}}},
+    "flat_0.02": {"method": {"ncc": {"min_peak_contrast": 0.02}}},
     "paper_path": _pf(),  # the filter before the tuning, with the paper's full path-matching correction
     "no_path": _pf(path={"enabled": False}),
     # the correction fused with a route of 1 m stated accuracy (hand-digitised: 0.5-1.5 m, issue 13)
