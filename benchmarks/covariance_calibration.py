@@ -39,6 +39,8 @@ def load(roots: list[Path]) -> list[dict[str, Any]]:
     runs = []
     for root in roots:
         for r in load_runs(root):
+            if r["run"].startswith("."):  # a run still in progress (bench_variants' partial folder)
+                continue
             est, gt = read_tum(r["dir"] / "estimate.tum"), read_tum(r["dir"] / "groundtruth.tum")
             runs.append(r | {"yaw_rad": est.yaw_rad(), "errors_xy_m": est.xyz_m[:, :2] - gt.xyz_m[:, :2]})
     return runs
@@ -47,13 +49,13 @@ def load(roots: list[Path]) -> list[dict[str, Any]]:
 def stated(run: dict[str, Any], temperature: float, map_var_m2: float, probe_offset_m: float) -> np.ndarray:
     """(N,2,2) the covariance the run's method states at this temperature (the cloud as std_m^2 I)."""
     from simimap.types import Pose2
-    from simimap.uncertainty import UncertaintyConfig, stated_covariance
+    from simimap.uncertainty import stated_covariance
 
-    cfg = UncertaintyConfig(match_temperature=temperature)
     out = []
     for ev, yaw in zip(run["evidence"], run["yaw_rad"], strict=True):
         cloud = np.diag([ev.std_m**2, ev.std_m**2, 0.0])
-        out.append(stated_covariance(cloud, ev, Pose2(0.0, 0.0, float(yaw)), cfg, probe_offset_m, map_var_m2)[:2, :2])
+        pose = Pose2(0.0, 0.0, float(yaw))
+        out.append(stated_covariance(cloud, ev, pose, temperature, probe_offset_m, map_var_m2)[:2, :2])
     return np.array(out)
 
 

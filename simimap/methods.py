@@ -55,7 +55,7 @@ from simimap.types import (
     compose_poses,
     pose2_from_matrix,
 )
-from simimap.uncertainty import UncertaintyConfig, stated_covariance
+from simimap.uncertainty import MATCH_TEMPERATURE, UncertaintyConfig, stated_covariance
 
 log = logging.getLogger(__name__)
 
@@ -158,6 +158,8 @@ class _MatchingMethod:
         self.path_matcher = PathMatcher(np.asarray(prior.route_xy_map_m, float), self.cfg.path_matching)
         self._route_distance = RouteDistance(prior.route_xy_map_m)
         self._map_var_m2 = ce90_variance_m2(prior.satellite.ce90_m)  # the map's stated error (simimap.uncertainty)
+        t = self.cfg.uncertainty.match_temperature
+        self._temperature = MATCH_TEMPERATURE.get(self.name, 0.0) if t is None else t
         self.pf: ParticleFilter | None = None
 
     # -- subclass hooks --
@@ -209,8 +211,7 @@ class _MatchingMethod:
         self._raw_health = raw
         if self._odom_pose is not None:
             self._dead_reckoning.update(frame.t_s, pose, self._odom_pose, health is Health.OK)
-        stated = stated_covariance(cov, ev, pose, self.cfg.uncertainty, self.cfg.health.probe_offset_m,
-                                   self._map_var_m2)
+        stated = stated_covariance(cov, ev, pose, self._temperature, self.cfg.health.probe_offset_m, self._map_var_m2)
         return Estimate(frame.t_s, pose, stated, health, evidence={**ev.as_row(), "reason": reason})
 
     def pop_stage_seconds(self) -> dict[str, float]:
@@ -281,12 +282,8 @@ class _MatchingMethod:
         # the coverage check stays outside "ncc_pf": a frame without an image update adds no ncc_pf stage
         observed = np.asarray(bev.observed, bool)
         if observed.mean() < self.cfg.ncc.min_observed_fraction:
-            log.debug(
-                "%s: BEV at t=%.2f only %.1f%% observed, no image update",
-                self.name,
-                bev.t_s,
-                100 * observed.mean(),
-            )
+            log.debug("%s: BEV at t=%.2f only %.1f%% observed, no image update", self.name, bev.t_s,
+                      100 * observed.mean())
             self._evidence.add_observed(bev.t_s, float(observed.mean()))
             return
         with self._timer.stage("ncc_pf"):

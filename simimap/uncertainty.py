@@ -6,9 +6,9 @@ plus the two errors the cloud cannot see.
   filter counts the same evidence a hundred times and its cloud shrinks far below what one view of the map
   tells. The health's evidence holds the peak's curvature H (simimap.health.peak_curvature: a quadratic through
   the NCC at the estimate and at its 8 probes, window means); the match's covariance is T H^-1 for the
-  likelihood exp(NCC / T) (`match_temperature`, NCC units). A direction in which the surface does not fall
-  within the probes (H <= T / offset^2: a straight trail seen along its length) gets offset^2, all the probes
-  can say; so does every direction when the window holds no probes.
+  likelihood exp(NCC / T) (`match_temperature`, NCC units; each method's own, chosen on tuning worlds). A
+  direction in which the surface does not fall within the probes (H <= T / offset^2: a straight trail seen along
+  its length) gets offset^2, all the probes can say; so does every direction when the window holds no probes.
 - The map's stated georegistration error (its CE90, `GeoRaster.ce90_m`), per axis: a method that matches the
   map exactly carries it.
 
@@ -30,7 +30,15 @@ from simimap.types import Pose2
 class UncertaintyConfig(Config):
     """How the stated covariance adds the match's own uncertainty (T = 0: the cloud and the map's error alone)."""
 
-    match_temperature: float = Field(0.0, ge=0.0, le=10.0)  # T of the Laplace approximation (NCC units)
+    # T of the Laplace approximation (NCC units); None: the method's own (MATCH_TEMPERATURE below)
+    match_temperature: float | None = Field(None, ge=0.0, le=10.0)
+
+
+# Each method's T, chosen on tuning worlds 60000 (autumn night) and 60001 (summer day) with
+# benchmarks/covariance_calibration.py (the pooled 95 % ellipse coverage nearest 0.95: SimiMapPose 0.954 at 0.01,
+# ColorMapPose 0.968 at 0.0001, 0.927 with none; session 8), never on the default scene. The NCC spaces differ: the
+# road similarity's peak is sharper than the colour image's, so its T is larger.
+MATCH_TEMPERATURE = {"simimappose": 0.01, "colormappose": 0.0001}
 
 
 def match_covariance(ev: HealthEvidence, yaw_rad: float, temperature: float, offset_m: float) -> np.ndarray:
@@ -45,12 +53,12 @@ def match_covariance(ev: HealthEvidence, yaw_rad: float, temperature: float, off
     return temperature * (vec / np.maximum(lam, temperature / offset_m**2)) @ vec.T
 
 
-def stated_covariance(cloud_cov: np.ndarray, ev: HealthEvidence, pose: Pose2, cfg: UncertaintyConfig,
+def stated_covariance(cloud_cov: np.ndarray, ev: HealthEvidence, pose: Pose2, temperature: float,
                       probe_offset_m: float, map_var_m2: float) -> np.ndarray:
     """The stated (3,3) covariance of (x_m, y_m, yaw_rad): the cloud's, plus the map's stated error (per-axis
-    variance map_var_m2) and, with a temperature and probes, the match's."""
+    variance map_var_m2) and, with a temperature > 0 and probes, the match's."""
     stated = np.array(cloud_cov, dtype=np.float64, copy=True)
     stated[:2, :2] += map_var_m2 * np.eye(2)
-    if cfg.match_temperature > 0 and probe_offset_m > 0:
-        stated[:2, :2] += match_covariance(ev, pose.yaw_rad, cfg.match_temperature, probe_offset_m)
+    if temperature > 0 and probe_offset_m > 0:
+        stated[:2, :2] += match_covariance(ev, pose.yaw_rad, temperature, probe_offset_m)
     return stated

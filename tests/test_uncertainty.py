@@ -60,9 +60,9 @@ def test_stated_is_cloud_plus_map_plus_match():
     var = ce90_variance_m2(ce90_m)
     assert var == pytest.approx((ce90_m / CE90_PER_SIGMA) ** 2) and ce90_variance_m2(None) == 0.0
     ev = _evidence(0.01, 0.0, 0.02)
-    off = stated_covariance(cloud, ev, Pose2(0, 0, 0), UncertaintyConfig(), OFFSET_M, var)
+    off = stated_covariance(cloud, ev, Pose2(0, 0, 0), 0.0, OFFSET_M, var)
     np.testing.assert_allclose(off, cloud + np.diag([var, var, 0.0]))
-    on = stated_covariance(cloud, ev, Pose2(0, 0, 0), UncertaintyConfig(match_temperature=0.01), OFFSET_M, 0.0)
+    on = stated_covariance(cloud, ev, Pose2(0, 0, 0), 0.01, OFFSET_M, 0.0)
     np.testing.assert_allclose(on, cloud + np.diag([1.0, 0.5, 0.0]), atol=1e-12)
 
 
