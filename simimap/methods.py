@@ -78,8 +78,8 @@ class NccConfig(Config):
     zero_mean: bool = True
     min_observed_fraction: float = Field(0.02, ge=0.0, le=1.0)  # skip the image update below this coverage
     # skip the weight update while the NCC surface is flat: the window mean of the peak contrast (NCC at the
-    # estimate less the mean of its 8 probes, simimap.health) below this; weights on a flat surface follow noise
-    # (None: always update, the paper)
+    # estimate less the mean of its 8 probes, simimap.health) below this (None: always update, the paper). Off:
+    # worse on the tuning worlds at 0.01 and 0.02 (benchmarks/bench_variants.py variants flat_*)
     min_peak_contrast: float | None = None
 
 
