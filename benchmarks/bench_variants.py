@@ -52,11 +52,6 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "paper": {"method": METHOD_PRESETS["paper"].model_dump(mode="json")},  # the paper exactly (--preset paper)
     "no_recovery": {"method": {"recovery": {"enabled": False}}},  # the defaults without the search when lost
     "recovery": {"method": {"recovery": {"enabled": True}}},  # the defaults with the search when lost
-    # the weight update withheld while the NCC surface is flat (peak contrast's window mean below 0.01: the health's
-    # flatness threshold, or 0.02). Not adopted: on tuning worlds (session 8) SimiMapPose 1.64 -> 2.28 m on 60001
-    # and diverged (15.8 m) on 60000, ColorMapPose 1.73 -> 3.35 / 5.85 m on 60001 and diverged on 60000
-    "flat_0.01": {"method": {"ncc": {"min_peak_contrast": 0.01}}},
-    "flat_0.02": {"method": {"ncc": {"min_peak_contrast": 0.02}}},
     "paper_path": _pf(),  # the filter before the tuning, with the paper's full path-matching correction
     "no_path": _pf(path={"enabled": False}),
     # the correction fused with a route of 1 m stated accuracy (hand-digitised: 0.5-1.5 m, issue 13)

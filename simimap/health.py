@@ -231,11 +231,6 @@ class EvidenceTracker:
         if len(probes) == 8 and math.isfinite(m.ncc_est):
             self._probes.append((float(t_s), np.concatenate([[m.ncc_est], probes])))
 
-    def window_contrast(self, t_s: float, contrast_now: float) -> float:
-        """The peak contrast's mean over the window ending at t_s, with this frame's value added."""
-        values = [v for t, v in self._match["contrast"] if t >= t_s - self.cfg.match_window_s and math.isfinite(v)]
-        return float(np.mean([*values, contrast_now]))
-
     def add_observed(self, t_s: float, observed_fraction: float) -> None:
         """A BEV too sparse for an image update still counts towards the observed fraction."""
         self._match["observed"].append((float(t_s), float(observed_fraction)))

@@ -77,10 +77,6 @@ class NccConfig(Config):
     # ZNCC (per-channel means over observed pixels removed) instead of eq. 3: not the paper's; measured better
     zero_mean: bool = True
     min_observed_fraction: float = Field(0.02, ge=0.0, le=1.0)  # skip the image update below this coverage
-    # skip the weight update while the NCC surface is flat: the window mean of the peak contrast (NCC at the
-    # estimate less the mean of its 8 probes, simimap.health) below this (None: always update, the paper). Off:
-    # worse on the tuning worlds at 0.01 and 0.02 (benchmarks/bench_variants.py variants flat_*)
-    min_peak_contrast: float | None = None
 
 
 class MethodConfig(Config):
@@ -287,18 +283,15 @@ class _MatchingMethod:
             self._evidence.add_observed(bev.t_s, float(observed.mean()))
             return
         with self._timer.stage("ncc_pf"):
-            scored = self._update_filter(image, observed, bev)
-        if scored is not None:
-            particle_ncc, probe_ncc = scored
-            self._evidence.add_match(bev.t_s, MatchEvidence(particle_ncc, self.pf.last_n_eff_fraction,
+            probe_ncc = self._update_filter(image, observed, bev)
+        if probe_ncc is not None:
+            self._evidence.add_match(bev.t_s, MatchEvidence(self.pf.last_ncc, self.pf.last_n_eff_fraction,
                                                             float(probe_ncc[0]), probe_ncc[1:], float(observed.mean())))
 
-    def _update_filter(self, image: np.ndarray, observed: np.ndarray, bev: BevImage
-                       ) -> tuple[np.ndarray, np.ndarray] | None:
+    def _update_filter(self, image: np.ndarray, observed: np.ndarray, bev: BevImage) -> np.ndarray | None:
         """Eqs. 5-6: weight the particles by the NCC of their map patch with the BEV image. Returns, when the
-        update was informative or withheld on a flat surface (NccConfig.min_peak_contrast), the particles' NCC and
-        the NCC at the predicted estimate and at 8 probes around it (the health's evidence, scored in the same
-        call as the particles: same yaw bin, a few more poses), else None."""
+        update was informative, the NCC at the predicted estimate and at 8 probes around it (the health's
+        evidence, scored in the same call as the particles: same yaw bin, a few more poses), else None."""
         # The BEV is centred on bev.center_odom; the particles are at the current odometry pose. Evaluate each
         # particle's patch at particle ⊕ (current -> BEV centre), which is the identity when both coincide.
         rel = self._odom_pose.between(bev.center_odom) if self._odom_pose is not None else Pose2(0, 0, 0)
@@ -312,28 +305,18 @@ class _MatchingMethod:
         est = self.pf.estimate()[0]
         off = self.cfg.health.probe_offset_m
         extra = np.vstack([est.as_array()[None], probe_poses(est, off)[: 8 if off > 0 else 0]])
-        scored: list[np.ndarray] = []
-        flat = False
+        probe_ncc = np.zeros(0)
 
         def score(p: np.ndarray) -> np.ndarray:
-            nonlocal flat
+            nonlocal probe_ncc
             ncc = matcher.score(image, observed, compose_poses(np.vstack([p, extra]), rel), bev.m_per_px)
-            scored[:] = [ncc[: len(p)], ncc[len(p):]]
-            flat = self._flat(bev.t_s, scored[1])
-            return np.zeros(len(p)) if flat else scored[0]  # flat: no particle is told anything, weights kept
+            probe_ncc = ncc[len(p):]
+            return ncc[: len(p)]
 
         if self.pf.correct(score):  # eqs. 5-6
             self._t_last_image = bev.t_s
-            return scored[0], scored[1]
-        return (scored[0], scored[1]) if flat else None
-
-    def _flat(self, t_s: float, probe_ncc: np.ndarray) -> bool:
-        """Whether the NCC surface is too flat to weight by: the peak contrast's window mean (this frame's with the
-        evidence's) below NccConfig.min_peak_contrast."""
-        gate = self.cfg.ncc.min_peak_contrast
-        if gate is None or len(probe_ncc) < 9:
-            return False
-        return self._evidence.window_contrast(t_s, float(probe_ncc[0] - probe_ncc[1:].mean())) < gate
+            return probe_ncc
+        return None
 
     def _coarse_scan(self, image: np.ndarray, observed: np.ndarray, bev: BevImage, rel: Pose2) -> None:
         """Initialization without GNSS (§III-D-1): dense NCC around the prior, restart the filter at the

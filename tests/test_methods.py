@@ -16,7 +16,6 @@ from simimap.methods import (
     METHODS,
     ColorMapPose,
     MethodConfig,
-    NccConfig,
     OdometryOnly,
     SimiMapPose,
     make_method,
@@ -132,22 +131,6 @@ def test_stated_covariance_adds_the_maps_stated_accuracy_and_nothing_else(drive)
     for ea, eb in zip(a, b, strict=True):
         np.testing.assert_allclose(eb.cov_xy_yaw - ea.cov_xy_yaw, np.diag([var_m2, var_m2, 0.0]), atol=1e-12)
     assert [e.health for e in a] == [e.health for e in b]
-
-
-def test_a_flat_ncc_surface_withholds_the_weight_update_but_not_the_evidence(drive):
-    prior, start, seq = drive
-    always_flat = MethodConfig(seed=3, ncc=NccConfig(min_peak_contrast=1.0))  # no contrast reaches 1
-    method = SimiMapPose(prior, always_flat, bev_similarity=ColourSimilarity())
-    method.reset(start, 0.0)
-    gated = [method.step(f, o, b) for f, o, b, _ in seq[:30]]
-    blind = SimiMapPose(prior, MethodConfig(seed=3), bev_similarity=ColourSimilarity())
-    blind.reset(start, 0.0)
-    no_bev = [blind.step(f, o, None) for f, o, _, _ in seq[:30]]
-    assert [e.pose for e in gated] == [e.pose for e in no_bev]  # the particles were told nothing
-    assert all(np.isfinite(e.evidence["contrast"]) for e in gated[5:])  # the match was still scored and recorded
-    assert gated[-1].health is Health.DEGRADED and gated[-1].evidence["reason"] == "no_image"
-    updated = _run(SimiMapPose(prior, MethodConfig(seed=3), bev_similarity=ColourSimilarity()), start, seq[:30])[0]
-    assert [e.pose for e in updated] != [e.pose for e in gated]
 
 
 def test_coarse_scan_initialization(drive):
