@@ -22,6 +22,7 @@ import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from pydantic import Field
@@ -65,6 +66,9 @@ class HealthConfig(Config):
     # converges from a wide start moves by up to a few of its sigmas; one that moves further, or while it claims
     # to be sure, is following something other than the odometry (another trail, a wrong map)
     odom_spread_k: float = Field(3.0, ge=0.0)
+    # the spread that allowance scales: the particle cloud's ("cloud"), or the covariance the method states
+    # ("stated": the cloud plus the match's and the map's uncertainty, simimap.uncertainty), of the frame before
+    odom_spread_source: Literal["cloud", "stated"] = "cloud"
     degraded_odom_disagree_m: float | None = 2.0
     lost_odom_disagree_m: float | None = 3.5
     # path-matching corrections that keep being large: the second-largest translation among the corrections of
@@ -251,9 +255,10 @@ class EvidenceTracker:
 
     def evidence(self, t_s: float, pose: Pose2, cov: np.ndarray, odom_pose: Pose2 | None,
                  since_image_s: float, odom_health: Health = Health.OK,
-                 route_distance_m: float = math.nan) -> HealthEvidence:
-        """This frame's evidence, given the estimate `pose` with its (3,3) covariance, the odometry-frame pose,
-        the odometry's own health and the estimate's distance to the planned route (NaN: no route)."""
+                 route_distance_m: float = math.nan, stated_std_m: float = math.nan) -> HealthEvidence:
+        """This frame's evidence, given the estimate `pose` with its (3,3) cloud covariance, the odometry-frame
+        pose, the odometry's own health, the estimate's distance to the planned route (NaN: no route) and the
+        spread the method stated the frame before (odom_spread_source "stated"; NaN: none yet, the cloud's)."""
         cfg = self.cfg
         self._match["route"].append((float(t_s), float(route_distance_m)))
         gap = 0.0 if self._t_prev_s is None else float(t_s) - self._t_prev_s
@@ -276,7 +281,8 @@ class EvidenceTracker:
                 self._odom_distance_m += math.hypot(odom_pose.x_m - self._odom_last.x_m,
                                                     odom_pose.y_m - self._odom_last.y_m)
             self._odom_last = odom_pose
-            self._motion.append((float(t_s), pose, odom_pose, std))
+            allow = stated_std_m if cfg.odom_spread_source == "stated" and math.isfinite(stated_std_m) else std
+            self._motion.append((float(t_s), pose, odom_pose, allow))
             _trim(self._motion, t_s - cfg.motion_window_s)
             _, est0, odo0, std0 = self._motion[0]
             predicted = est0.compose(odo0.between(odom_pose))  # where the odometry alone would have taken est0

@@ -179,6 +179,7 @@ class _MatchingMethod:
         self.path_matcher.reset()
         self._evidence = EvidenceTracker(self.cfg.health)
         self._health = HealthStateMachine(self.cfg.health)
+        self._stated_std_m = float("nan")  # the largest 1-sigma of the last stated covariance (m)
         self._raw_health = Health.OK
         self._dead_reckoning = DeadReckoning(init_pose_map, t_s)
         self._t_search_s = -np.inf
@@ -200,7 +201,7 @@ class _MatchingMethod:
             pose, cov = self._path_matching(frame.t_s)
         with self._timer.stage("health"):  # the rules of simimap.health on this frame's evidence, hysteresis
             ev = self._evidence.evidence(frame.t_s, pose, cov, self._odom_pose, frame.t_s - self._t_last_image,
-                                         odom.health, self._route_distance(pose))
+                                         odom.health, self._route_distance(pose), self._stated_std_m)
             limits = SpreadLimits(self.pf_cfg.degraded_std_m, self.pf_cfg.lost_std_m, self.cfg.lost_after_s)
             raw, reason = health_rules(ev, self.cfg.health, limits)
             health = self._health.step(frame.t_s, raw, ev.odom_distance_m)
@@ -208,6 +209,7 @@ class _MatchingMethod:
         if self._odom_pose is not None:
             self._dead_reckoning.update(frame.t_s, pose, self._odom_pose, health is Health.OK)
         stated = stated_covariance(cov, ev, pose, self._temperature, self.cfg.health.probe_offset_m, self._map_var_m2)
+        self._stated_std_m = float(np.sqrt(max(np.linalg.eigvalsh(stated[:2, :2]).max(), 0.0)))
         return Estimate(frame.t_s, pose, stated, health, evidence={**ev.as_row(), "reason": reason})
 
     def pop_stage_seconds(self) -> dict[str, float]:
