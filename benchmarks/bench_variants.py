@@ -52,8 +52,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "paper": {"method": METHOD_PRESETS["paper"].model_dump(mode="json")},  # the paper exactly (--preset paper)
     "no_recovery": {"method": {"recovery": {"enabled": False}}},  # the defaults without the search when lost
     "recovery": {"method": {"recovery": {"enabled": True}}},  # the defaults with the search when lost
-    # the odometry-disagreement rule allowing 3 sigma of the STATED spread, not the cloud's (health only: same poses)
+    # the odometry-disagreement rule allowing 3 sigma of the stated spread (the default since session 8) or of the
+    # cloud's (before); health only: the same poses
     "odom_stated": {"method": {"health": {"odom_spread_source": "stated"}}},
+    "odom_cloud": {"method": {"health": {"odom_spread_source": "cloud"}}},
     "paper_path": _pf(),  # the filter before the tuning, with the paper's full path-matching correction
     "no_path": _pf(path={"enabled": False}),
     # the correction fused with a route of 1 m stated accuracy (hand-digitised: 0.5-1.5 m, issue 13)

@@ -66,9 +66,13 @@ class HealthConfig(Config):
     # converges from a wide start moves by up to a few of its sigmas; one that moves further, or while it claims
     # to be sure, is following something other than the odometry (another trail, a wrong map)
     odom_spread_k: float = Field(3.0, ge=0.0)
-    # the spread that allowance scales: the particle cloud's ("cloud"), or the covariance the method states
-    # ("stated": the cloud plus the match's and the map's uncertainty, simimap.uncertainty), of the frame before
-    odom_spread_source: Literal["cloud", "stated"] = "cloud"
+    # the spread that allowance scales: the covariance the method states ("stated": the cloud plus the match's and
+    # the map's uncertainty, simimap.uncertainty; of the frame before) or the particle cloud's alone ("cloud": it
+    # counts the same evidence a hundred times, so a converging filter looked like one walking away). Chosen on
+    # tuning world 60000 (session 8: SimiMapPose LOST on 78 % of its frames, none over 5 m off, with "cloud"; 0 %
+    # with "stated"); on the default winter drive ColorMapPose's 373 false LOST frames go, SimiMapPose's LOSTs
+    # (precision 1.00, recall 0.60) stay
+    odom_spread_source: Literal["cloud", "stated"] = "stated"
     degraded_odom_disagree_m: float | None = 2.0
     lost_odom_disagree_m: float | None = 3.5
     # path-matching corrections that keep being large: the second-largest translation among the corrections of

@@ -145,6 +145,18 @@ def test_tracker_measures_a_filter_walking_away_from_the_odometry():
     assert states[140] is Health.OK and states[-1] is Health.LOST
 
 
+@pytest.mark.parametrize(("source", "allowed_m"), [("stated", 6.0), ("cloud", 1.5)])
+def test_the_walk_off_allowance_is_three_sigma_of_the_stated_or_the_cloud_spread(source, allowed_m):
+    """The same 10 m slide; the method states 2 m (1 sigma) while its cloud is 0.5 m: "stated" allows 3 x 2 m."""
+    cfg = HealthConfig(motion_window_s=10.0, odom_spread_k=3.0, odom_spread_source=source)
+    tr = EvidenceTracker(cfg)
+    cov = np.diag([0.25, 0.25, 0.0])
+    out = [tr.evidence(0.1 * i, Pose2(0.1 * i, max(0.1 * i - 15.0, 0.0), 0.0), cov, Pose2(0.1 * i, 0.0, 0.0),
+                       since_image_s=0.0, stated_std_m=2.0) for i in range(300)]
+    assert out[-1].odom_excess_m == pytest.approx(out[-1].odom_disagree_m - allowed_m)
+    assert out[-1].std_m == pytest.approx(0.5)  # the spread rule reads the cloud either way
+
+
 def test_a_path_correction_is_no_walk_off_but_repeated_ones_count():
     """A correction moves the estimate away from the odometry's path: the tracker moves its window with it, so
     the disagreement stays the filter's own; the path rule reads the second-largest correction of the window."""

@@ -139,10 +139,11 @@ def test_a_bad_start_is_recovered(drive):
 
 
 def test_a_search_on_a_false_alarm_keeps_a_good_estimate(drive):
-    """This drive's odometry has a 3 % scale error, so over 15 s the filter moves 2.3 m unlike it: DEGRADED, and,
-    with a health that calls 10 m of that LOST, lost while it is 1.5 m off. The search that follows must leave it
-    there (its best peak gains nothing on the estimate) or find the same place again."""
+    """This drive's odometry has a 3 % scale error, so over 15 s the filter moves 2.3 m unlike it: DEGRADED for a
+    health that allows 3 sigma of the cloud only, and, calling 10 m of that LOST, lost while it is 1.5 m off. The
+    search that follows must leave it there (its best peak gains nothing on the estimate) or find the same place
+    again."""
     prior, start, seq = drive
-    method = _simimap(prior, recovery=True, lost_after_degraded_m=10.0)
+    method = _simimap(prior, recovery=True, lost_after_degraded_m=10.0, odom_spread_source="cloud")
     err = _errors_m(_run_kidnapped(method, start, seq, 0, None), seq)
     assert method.recoveries and err.max() < 3.0, (method.recoveries, err[::10].round(1))
