@@ -174,6 +174,18 @@ class GeoRaster:
 CE90_PER_SIGMA = math.sqrt(2.0 * math.log(10.0))
 
 
+def check_ce90_m(value: str | float) -> float:
+    """A stated CE90 (m) read from text or a number: 0 up to 10 km; ValueError "<value> is not a distance in
+    metres" otherwise (NaN and text that is no number included)."""
+    try:
+        ce90_m = float(value)
+    except ValueError:
+        ce90_m = math.nan
+    if not 0.0 <= ce90_m < 1e4:  # NaN fails too
+        raise ValueError(f"{value!r} is not a distance in metres")
+    return ce90_m
+
+
 def ce90_variance_m2(ce90_m: float | None) -> float:
     """The per-axis variance (m^2) of a stated CE90 (0 where none is stated)."""
     return 0.0 if ce90_m is None else (ce90_m / CE90_PER_SIGMA) ** 2

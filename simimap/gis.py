@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from simimap.geo import GeoFrame, GeoRaster, MapCanvas
+from simimap.geo import GeoFrame, GeoRaster, MapCanvas, check_ce90_m
 
 MAP_ORIGIN_TAG = "SIMIMAP_MAP_ORIGIN_UTM_M"  # GDAL metadata item: "easting northing" of the map frame's origin
 # "x_min_m y_max_m": the north-west corner in the map frame, exact (UTM +- origin in float64 is off by ~1e-10 m)
@@ -118,13 +118,10 @@ def stated_ce90_tag(tags: dict[str, str], path: Path, flag: str) -> float | None
     if not text:
         return None
     try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not 0.0 <= value < 1e4:  # NaN fails too
-        raise ValueError(f"{flag} {path}: tag {MAP_CE90_TAG} = {text!r} is not a distance in metres; remove the tag "
-                         "(gdal_edit.py -unsetmd) or state the accuracy with --map-ce90-m")
-    return value
+        return check_ce90_m(text)
+    except ValueError as err:
+        raise ValueError(f"{flag} {path}: tag {MAP_CE90_TAG} = {err}; remove the tag (gdal_edit.py -unsetmd) or "
+                         "state the accuracy with --map-ce90-m") from None
 
 
 def read_geotiff(path: str | Path, flag: str = "--map") -> GeoRaster:

@@ -22,6 +22,7 @@ import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -158,20 +159,30 @@ class RouteDistance:
         return self._tree.query(xy)[0]
 
 
+PROBE_ANGLES_RAD = np.arange(8) * (np.pi / 4.0)  # the probes' directions from the heading: forward, then every 45 deg
+
+
+def largest_std_m(cov: np.ndarray) -> float:
+    """The largest 1-sigma position spread (m) of a covariance whose top-left 2x2 block is x, y."""
+    return float(np.sqrt(max(np.linalg.eigvalsh(np.asarray(cov)[:2, :2]).max(), 0.0)))
+
+
 def probe_poses(pose: Pose2, offset_m: float) -> np.ndarray:
     """(8,3) map-frame poses: `pose` displaced by offset_m along its heading, across it and diagonally (the
     diagonals at offset_m too), same yaw."""
-    a = pose.yaw_rad + np.arange(8) * (np.pi / 4.0)
+    a = pose.yaw_rad + PROBE_ANGLES_RAD
     return np.column_stack([pose.x_m + offset_m * np.cos(a), pose.y_m + offset_m * np.sin(a), np.full(8, pose.yaw_rad)])
 
 
+@lru_cache(maxsize=8)
 def _curvature_fit(offset_m: float) -> np.ndarray:
     """Least-squares map from the NCC at (estimate, 8 probes) to (c, gx, gy, hxx, hxy, hyy) of
-    NCC(d) = c + g.d - 1/2 d' H d, d in the vehicle frame (probe_poses' order)."""
-    a = np.arange(8) * (np.pi / 4.0)
-    d = np.vstack([[0.0, 0.0], offset_m * np.column_stack([np.cos(a), np.sin(a)])])
+    NCC(d) = c + g.d - 1/2 d' H d, d in the vehicle frame (probe_poses' order); one per offset, computed once."""
+    d = np.vstack([[0.0, 0.0], offset_m * np.column_stack([np.cos(PROBE_ANGLES_RAD), np.sin(PROBE_ANGLES_RAD)])])
     x, y = d[:, 0], d[:, 1]
-    return np.linalg.pinv(np.column_stack([np.ones(9), x, y, -0.5 * x * x, -x * y, -0.5 * y * y]))
+    fit = np.linalg.pinv(np.column_stack([np.ones(9), x, y, -0.5 * x * x, -x * y, -0.5 * y * y]))
+    fit.flags.writeable = False  # shared by every caller of the cache
+    return fit
 
 
 def peak_curvature(ncc_est: float, ncc_probes: np.ndarray, offset_m: float) -> tuple[float, float, float]:
@@ -276,7 +287,7 @@ class EvidenceTracker:
             mean = np.mean([v for _, v in self._probes], axis=0)
             curvature = peak_curvature(mean[0], mean[1:], cfg.probe_offset_m)
         _trim(self._corr, t_s - cfg.motion_window_s)
-        std = float(np.sqrt(max(np.linalg.eigvalsh(np.asarray(cov)[:2, :2]).max(), 0.0)))
+        std = largest_std_m(cov)
         disagree = excess = math.nan
         if odom_pose is not None:
             if self._odom_last is None:

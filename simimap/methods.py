@@ -31,6 +31,7 @@ from simimap.health import (
     MatchEvidence,
     RouteDistance,
     SpreadLimits,
+    largest_std_m,
     probe_poses,
 )
 from simimap.health import raw_health as health_rules
@@ -209,7 +210,7 @@ class _MatchingMethod:
         if self._odom_pose is not None:
             self._dead_reckoning.update(frame.t_s, pose, self._odom_pose, health is Health.OK)
         stated = stated_covariance(cov, ev, pose, self._temperature, self.cfg.health.probe_offset_m, self._map_var_m2)
-        self._stated_std_m = float(np.sqrt(max(np.linalg.eigvalsh(stated[:2, :2]).max(), 0.0)))
+        self._stated_std_m = largest_std_m(stated)
         return Estimate(frame.t_s, pose, stated, health, evidence={**ev.as_row(), "reason": reason})
 
     def pop_stage_seconds(self) -> dict[str, float]:
@@ -242,7 +243,7 @@ class _MatchingMethod:
         """The filter's estimate, after a path-matching correction when one is due (§III-D-2)."""
         pose, cov = self.pf.estimate()
         if self.cfg.path_matching.enabled:
-            std = float(np.sqrt(max(np.linalg.eigvalsh(cov[:2, :2]).max(), 0.0)))
+            std = largest_std_m(cov)
             corr = self.path_matcher.update(
                 t_s, pose, trusted=std <= self.cfg.path_matching.max_std_m, odom_pose=self._odom_pose
             )

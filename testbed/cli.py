@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import os
 import sys
 import time
@@ -230,13 +229,12 @@ def _out_args(sp: argparse.ArgumentParser, what: str, default: str | None = None
 
 
 def _ce90_m(text: str) -> float:
+    from simimap.geo import check_ce90_m
+
     try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not 0.0 <= value < 1e4:  # NaN fails too
-        raise argparse.ArgumentTypeError(f"{text!r} is not a distance in metres (0 or more, e.g. 3.5)")
-    return value
+        return check_ce90_m(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"{err} (0 or more, e.g. 3.5)") from None
 
 
 def _map_accuracy_arg(sp: argparse.ArgumentParser, default_text: str) -> None:
