@@ -1,6 +1,7 @@
 """Localizer variants on recorded logs: the tool for choosing a parameter on TUNING worlds (issue 14).
 
-Each variant is a named set of PipelineConfig overrides (VARIANTS below, or --variant NAME=JSON); every variant
+Each variant is a named set of PipelineConfig overrides (VARIANTS below, or --variant NAME=JSON), plus, under the
+key "initial_error", changes to the log's testbed.initial.InitialError (a bad start, kidnaps); every variant
 replays every log (`simimap record` output: the same sensor data for all of them, so the differences are the
 localizer's alone) with the methods asked. One JSON file per (log, variant) in --out: rows already there are
 skipped, so a stopped run goes on where it stopped. The table (per variant: each log's ATE / LPE / within 5 m and
@@ -87,6 +88,12 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "yaw3_path_norot": _pf(path={"max_rotation_deg": 0.0}, init_yaw_deg=3.0),
     "yaw3_path_odo": _pf(path={"trajectory_source": "odometry"}, init_yaw_deg=3.0),
     "yaw3_n300": _pf(init_yaw_deg=3.0, n_particles=300),
+    # issue 16's recovery cases on any log, with the search when lost: every estimate displaced by 20 m at 40 s
+    # (east, north), and a start 20 m and 20 deg off (benchmarks/suites/recovery.toml has them on default)
+    "kidnap_east": {"initial_error": {"kidnaps": [(40.0, 20.0, 0.0, 0.0)]}, "method": {"recovery": {"enabled": True}}},
+    "kidnap_north": {"initial_error": {"kidnaps": [(40.0, 0.0, 20.0, 0.0)]}, "method": {"recovery": {"enabled": True}}},
+    "bad_start": {"initial_error": {"position_error_m": 20.0, "yaw_error_deg": 20.0},
+                  "method": {"recovery": {"enabled": True}}},
 }
 KEYS = ("ate_m", "lpe_m", "p95_error_m", "within_3m", "within_5m", "diverged", "covariance_quality",
         "health_fraction", "health_quality")
@@ -101,10 +108,13 @@ def run_variant(log: Path, name: str, overrides: dict[str, Any], methods: list[s
     from testbed.sources import LogSource
 
     source = LogSource(log, map_ce90_m)
+    pipeline = {k: v for k, v in overrides.items() if k != "initial_error"}
+    if "initial_error" in overrides:
+        source.initial_error = source.initial_error.model_copy(update=overrides["initial_error"])
     t0 = time.perf_counter()
     kind = Experiment if cache_root is None else _cached_experiment(cache_root / log.name)
     # the overrides are merged key by key into the drive's config (testbed.experiment.pipeline_config)
-    result = kind(source, methods, out / f"{log.name}-{name}", pipeline_overrides=overrides).run()
+    result = kind(source, methods, out / f"{log.name}-{name}", pipeline_overrides=pipeline).run()
     return {"log": str(log), "variant": name, "overrides": overrides, "wall_s": round(time.perf_counter() - t0, 1),
             "results": {r.method: {k: v for k, v in r.metrics.model_dump(mode="json").items() if k in KEYS}
                         for r in result.results}}

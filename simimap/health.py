@@ -88,6 +88,13 @@ class HealthConfig(Config):
     # route on purpose needs this rule off.
     degraded_route_distance_m: float | None = 8.0
     lost_route_distance_m: float | None = 10.0
+    # the wide check (simimap.wide_check): a place 6-25 m from the estimate, near the route, has matched better
+    # than the best place near the estimate by this much NCC, on average over 15 s: the filter is locked on the
+    # wrong place. Chosen on tuning world 60000 (session 9; SimiMapPose, recorded with the rule off): on the
+    # clean drive the gain reached 0.085 at most; after 20 m kidnaps east and north it passed 0.1 within 7.4 and
+    # 6.6 s, pointing within 2.2 m of the truth. ColorMapPose's colour NCC never passed 0.03 there: the rule is
+    # SimiMapPose's, the colour ablation keeps the other rules
+    lost_wide_gain: float | None = 0.1
     # the odometry's own health (a gap, rejected ICP, IMU only): DEGRADED for this long after it last said not OK
     degraded_after_odom_fault_s: float | None = 3.0
     # a gap between frames longer than this (s; dropped frames, a hung driver): LOST, the pose is not known
@@ -131,6 +138,11 @@ class HealthEvidence:
     curvature_xy_per_m2: float = math.nan
     curvature_yy_per_m2: float = math.nan
     odom_distance_m: float = math.nan  # the odometry's path length since the start (m; NaN: no odometry yet)
+    # the wide check (simimap.wide_check): the best far place's window-mean NCC less the estimate's, and that
+    # place's map-frame offset from the estimate (m); NaN: no check this window
+    wide_gain: float = math.nan
+    wide_dx_m: float = math.nan
+    wide_dy_m: float = math.nan
 
     def as_row(self) -> dict[str, float]:
         return dataclasses.asdict(self)
@@ -270,10 +282,12 @@ class EvidenceTracker:
 
     def evidence(self, t_s: float, pose: Pose2, cov: np.ndarray, odom_pose: Pose2 | None,
                  since_image_s: float, odom_health: Health = Health.OK,
-                 route_distance_m: float = math.nan, stated_std_m: float = math.nan) -> HealthEvidence:
+                 route_distance_m: float = math.nan, stated_std_m: float = math.nan,
+                 wide: tuple[float, float, float] = (math.nan,) * 3) -> HealthEvidence:
         """This frame's evidence, given the estimate `pose` with its (3,3) cloud covariance, the odometry-frame
-        pose, the odometry's own health, the estimate's distance to the planned route (NaN: no route) and the
-        spread the method stated the frame before (odom_spread_source "stated"; NaN: none yet, the cloud's)."""
+        pose, the odometry's own health, the estimate's distance to the planned route (NaN: no route), the
+        spread the method stated the frame before (odom_spread_source "stated"; NaN: none yet, the cloud's) and
+        the wide check's (gain, dx_m, dy_m) (simimap.wide_check.WideCheck.gain)."""
         cfg = self.cfg
         self._match["route"].append((float(t_s), float(route_distance_m)))
         gap = 0.0 if self._t_prev_s is None else float(t_s) - self._t_prev_s
@@ -311,7 +325,7 @@ class EvidenceTracker:
             path_corr_m=float(sorted(v for _, v in self._corr)[-2]) if len(self._corr) >= 2 else 0.0,
             since_odom_fault_s=float(t_s) - self._t_odom_fault_s, frame_gap_s=gap, route_distance_m=w["route"],
             curvature_xx_per_m2=curvature[0], curvature_xy_per_m2=curvature[1], curvature_yy_per_m2=curvature[2],
-            odom_distance_m=self._odom_distance_m,
+            odom_distance_m=self._odom_distance_m, wide_gain=wide[0], wide_dx_m=wide[1], wide_dy_m=wide[2],
         )
 
 
@@ -358,6 +372,7 @@ def rule_levels(ev: HealthEvidence, cfg: HealthConfig, limits: SpreadLimits) -> 
     fire("frame_gap", _above(ev.frame_gap_s, cfg.lost_frame_gap_s), False)
     fire("route", _above(ev.route_distance_m, cfg.lost_route_distance_m),
          _above(ev.route_distance_m, cfg.degraded_route_distance_m))
+    fire("wide", _above(ev.wide_gain, cfg.lost_wide_gain), False)
     return out
 
 

@@ -57,6 +57,7 @@ from simimap.types import (
     pose2_from_matrix,
 )
 from simimap.uncertainty import MATCH_TEMPERATURE, UncertaintyConfig, stated_covariance
+from simimap.wide_check import WideCheck, WideCheckConfig
 
 log = logging.getLogger(__name__)
 
@@ -104,6 +105,7 @@ class MethodConfig(Config):
     # LOST after this long even standing still (dead sensors: the odometry is then on its IMU alone)
     lost_after_s: float = Field(60.0, gt=0.0)
     health: HealthConfig = HealthConfig()  # the other health rules (simimap.health)
+    wide_check: WideCheckConfig = WideCheckConfig()  # does the map agree better metres away (simimap.wide_check)
     recovery: RecoveryConfig = RecoveryConfig()  # the global search when lost (simimap.recovery)
     uncertainty: UncertaintyConfig = UncertaintyConfig()  # the stated covariance (simimap.uncertainty)
     satellite_cache_dir: str | None = None  # cache for the satellite similarity map when the prior lacks it
@@ -179,6 +181,7 @@ class _MatchingMethod:
         self._odom_pose: Pose2 | None = None
         self.path_matcher.reset()
         self._evidence = EvidenceTracker(self.cfg.health)
+        self._wide = WideCheck(self.cfg.wide_check, self._route_distance if len(self.prior.route_xy_map_m) else None)
         self._health = HealthStateMachine(self.cfg.health)
         self._stated_std_m = float("nan")  # the largest 1-sigma of the last stated covariance (m)
         self._raw_health = Health.OK
@@ -202,7 +205,8 @@ class _MatchingMethod:
             pose, cov = self._path_matching(frame.t_s)
         with self._timer.stage("health"):  # the rules of simimap.health on this frame's evidence, hysteresis
             ev = self._evidence.evidence(frame.t_s, pose, cov, self._odom_pose, frame.t_s - self._t_last_image,
-                                         odom.health, self._route_distance(pose), self._stated_std_m)
+                                         odom.health, self._route_distance(pose), self._stated_std_m,
+                                         self._wide.gain(frame.t_s))
             limits = SpreadLimits(self.pf_cfg.degraded_std_m, self.pf_cfg.lost_std_m, self.cfg.lost_after_s)
             raw, reason = health_rules(ev, self.cfg.health, limits)
             health = self._health.step(frame.t_s, raw, ev.odom_distance_m)
@@ -318,6 +322,9 @@ class _MatchingMethod:
 
         if self.pf.correct(score):  # eqs. 5-6
             self._t_last_image = bev.t_s
+            if self._wide.due(bev.t_s):
+                self._wide.add(bev.t_s, self._map(), image, observed, bev.m_per_px, self.pf.estimate()[0], rel,
+                               self.cfg.ncc.zero_mean)
             return probe_ncc
         return None
 
@@ -349,19 +356,27 @@ class _MatchingMethod:
         self._t_search_s = bev.t_s
         dead = self._dead_reckoning.pose(self._odom_pose)
         radius = self._dead_reckoning.radius_m(bev.t_s, rc)
-        found = search_map(self._map(), image, observed, bev.m_per_px, rel, dead, radius, self.pf.estimate()[0],
+        est = self.pf.estimate()[0]
+        found = search_map(self._map(), image, observed, bev.m_per_px, rel, dead, radius, est,
                            self._route_distance, rc, self.cfg.ncc.zero_mean)
-        moved = found.gain >= rc.min_gain
-        self.recoveries.append((bev.t_s, len(found.peaks_map), moved))
+        peaks, moved = found.peaks_map, found.gain >= rc.min_gain
+        # the wide check's best place, when it is what made the health LOST: a window's evidence, not one BEV's
+        wide_gain, dx_m, dy_m = self._wide.gain(bev.t_s)
+        lost_wide = self.cfg.health.lost_wide_gain
+        if lost_wide is not None and wide_gain > lost_wide:
+            peaks, moved = np.vstack([[est.x_m + dx_m, est.y_m + dy_m, est.yaw_rad], peaks]), True
+        self.recoveries.append((bev.t_s, len(peaks), moved))
         log.info("%s: lost at t=%.1f s; searched %.0f m around the dead-reckoned (%.1f, %.1f): %d peaks, the best "
-                 "gains %.3f NCC on the estimate: %s", self.name, bev.t_s, radius, dead.x_m, dead.y_m,
-                 len(found.peaks_map), found.gain, "re-seeded" if moved else f"kept (< {rc.min_gain:.2f})")
+                 "gains %.3f NCC on the estimate, the wide check %.3f: %s", self.name, bev.t_s, radius, dead.x_m,
+                 dead.y_m, len(found.peaks_map), found.gain, wide_gain,
+                 "re-seeded" if moved else f"kept (< {rc.min_gain:.2f})")
         if moved:
-            self.pf.set_particles(seed_particles(found.peaks_map, len(self.pf.state.particles), rc, self.pf_cfg,
+            self.pf.set_particles(seed_particles(peaks, len(self.pf.state.particles), rc, self.pf_cfg,
                                                  self.pf.rng, self.pf.state))
             self.path_matcher.reset()
             self._evidence.restart_motion()  # the jump to the peaks is not the filter walking away from the odometry
-            self._dead_reckoning.reanchor(bev.t_s, Pose2.from_array(found.peaks_map[0]), self._odom_pose)
+            self._wide.reset()  # its offsets were from the estimate before the jump
+            self._dead_reckoning.reanchor(bev.t_s, Pose2.from_array(peaks[0]), self._odom_pose)
 
 
 class BevSimilarityLike(Protocol):

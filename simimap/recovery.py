@@ -184,7 +184,7 @@ def search_map(
     resampled to cfg.search_m_per_px, dense_peaks within radius_m of the dead-reckoned vehicle pose, among the
     positions within cfg.route_corridor_m of the planned route (None, or no route_distance: the whole disc), and
     the estimate scored alike."""
-    small, seen, m_per_px = _coarser(image, observed, bev_m_per_px, cfg.search_m_per_px)
+    small, seen, m_per_px = coarser(image, observed, bev_m_per_px, cfg.search_m_per_px)
     centre = Pose2.from_array(compose_poses(dead_map.as_array()[None], rel)[0])
     inv = rel.inverse()
     allowed = None
@@ -201,7 +201,7 @@ def search_map(
     return SearchResult(compose_poses(peaks, inv), ncc, float(ncc[0] - ncc_here))
 
 
-def _coarser(image: np.ndarray, observed: np.ndarray, m_per_px: float,
+def coarser(image: np.ndarray, observed: np.ndarray, m_per_px: float,
              target_m_per_px: float) -> tuple[np.ndarray, np.ndarray, float]:
     """The image and its observed mask resampled (area average) to target_m_per_px when that is coarser; the
     pixel size they then have."""

@@ -61,6 +61,7 @@ def test_good_evidence_is_ok_and_unmeasured_evidence_fires_nothing():
     ({"path_corr_m": 6.0}, "path_corr", Health.LOST),
     ({"since_odom_fault_s": 1.0}, "odom_fault", Health.DEGRADED),
     ({"frame_gap_s": 8.0}, "frame_gap", Health.LOST),
+    ({"wide_gain": 0.15}, "wide", Health.LOST),
 ])
 def test_each_rule_fires_alone(change, rule, level):
     ev = dataclasses.replace(_good(), **change)
