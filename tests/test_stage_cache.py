@@ -55,3 +55,18 @@ def test_the_key_follows_the_unet_weights(tiny_log, tmp_path):
     key = stage_cache.cache_key(tiny_log, cfg)
     other.write_bytes(shipped.read_bytes() + b"retrained")  # the same path, other weights
     assert stage_cache.cache_key(tiny_log, cfg) != key
+
+
+def test_a_variant_can_change_the_initial_error(tiny_log, tmp_path):
+    """bench_variants' "initial_error" key: the kidnap moves every method's estimate by its vector from its time on
+    (the odometry baseline too: it has nothing to come back to), and it is no PipelineConfig override."""
+    def xy(variant: str, over: dict) -> list[tuple[float, float, float]]:
+        bench_variants.run_variant(tiny_log, variant, over, ["odometry"], tmp_path, None)
+        rows = (tmp_path / f"{tiny_log.name}-{variant}" / "estimate.tum").read_text().split("\n")  # one method
+        return [tuple(float(v) for v in r.split()[:3]) for r in rows if r and not r.startswith("#")]
+
+    plain = xy("plain", {})
+    moved = xy("kidnap", {"initial_error": {"kidnaps": [(plain[3][0], 20.0, -5.0, 0.0)]}})
+    assert len(moved) == len(plain) == 6 and moved[:3] == plain[:3]
+    for (t, x, y), (_, x0, y0) in zip(moved[3:], plain[3:], strict=True):
+        assert abs(x - x0 - 20.0) < 1e-6 and abs(y - y0 + 5.0) < 1e-6, t
