@@ -170,6 +170,14 @@ class RouteDistance:
             return np.full(len(xy), math.nan)
         return self._tree.query(xy)[0]
 
+    def within(self, xy_map_m: np.ndarray, limit_m: float) -> np.ndarray:
+        """(N,) bool: which positions (N,2) lie within limit_m of the route (none without a route); faster than
+        comparing of_xy, since the search stops at limit_m."""
+        xy = np.asarray(xy_map_m, float).reshape(-1, 2)
+        if self._tree is None:
+            return np.zeros(len(xy), dtype=bool)
+        return self._tree.query(xy, distance_upper_bound=limit_m)[0] <= limit_m
+
 
 PROBE_ANGLES_RAD = np.arange(8) * (np.pi / 4.0)  # the probes' directions from the heading: forward, then every 45 deg
 

@@ -191,7 +191,7 @@ def search_map(
     if route_distance is not None and cfg.route_corridor_m is not None:
         def allowed(xy_bev: np.ndarray) -> np.ndarray:  # BEV-centre positions -> the vehicle's, near the route
             base = compose_poses(np.column_stack([xy_bev, np.full(len(xy_bev), centre.yaw_rad)]), inv)
-            return route_distance.of_xy(base[:, :2]) <= cfg.route_corridor_m
+            return route_distance.within(base[:, :2], cfg.route_corridor_m)
     peaks, ncc = dense_peaks(raster, small, seen, centre, radius_m, cfg.yaw_deg, cfg.yaw_step_deg, m_per_px,
                              zero_mean, cfg.hypotheses, cfg.min_separation_m, allowed)
     if len(peaks) == 0:

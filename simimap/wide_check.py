@@ -105,7 +105,7 @@ class WideCheck:
         keep = self._disc.copy()
         if self._route_distance is not None:
             xy = np.column_stack([estimate_map.x_m + self._dx[self._disc], estimate_map.y_m + self._dy[self._disc]])
-            keep[self._disc] = self._route_distance.of_xy(xy) <= self.cfg.route_corridor_m
+            keep[self._disc] = self._route_distance.within(xy, self.cfg.route_corridor_m)
         keep[self._n, self._n] = True  # the estimate itself is always scored
         grid[~keep] = np.nan
         self._push(float(t_s), grid)

@@ -251,3 +251,12 @@ def test_a_replay_writes_the_health_file_and_its_quality(tiny_log, tmp_path):
         if method != "odometry":
             assert np.isfinite(cols["std_m"]).all() and np.isfinite(cols["odom_disagree_m"]).all()
             assert "health" in m.stage_ms  # (6 frames: too few for an image update, so no probes yet)
+
+
+def test_route_within_agrees_with_the_distance():
+    from simimap.health import RouteDistance
+
+    route = RouteDistance(np.array([[0.0, 0.0], [50.0, 0.0], [50.0, 40.0]]))
+    xy = np.random.default_rng(3).uniform(-20.0, 70.0, (2000, 2))
+    assert np.array_equal(route.within(xy, 8.0), route.of_xy(xy) <= 8.0)
+    assert not RouteDistance(np.zeros((0, 2))).within(xy, 8.0).any()
