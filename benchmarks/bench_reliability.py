@@ -5,8 +5,8 @@ Runs (or reads) every run of a suite (default benchmarks/suites/faults.toml) thr
 a finished result with the same resolved config is read, not run again (one folder per run, so a stopped
 benchmark goes on where it stopped). Then, per run and method, from its result files and the truth (scoring,
 never seen by the localizer): ATE, the fraction of frames the health says "lost", the time to reconverge after
-the fault's window (the first time after the window's end from which the error stays under 3 m; "-" when it
-never does, "n/a" without a timed fault), the health's precision / recall of "lost" for error > 5 m and of
+the fault's window (the first time after the window's end that the error is under 3 m and from which it stays under
+5 m, issue 16's "reconverged" when within 60 s; "-" when it never does, "n/a" without a timed fault), the health's precision / recall of "lost" for error > 5 m and of
 "not ok" for error > 3 m, and whether the run crashed (its exception's type). Pooled rows per method follow.
 
     python benchmarks/bench_reliability.py --out results/reliability --max-duration 60 --labels frame-drop,clean
@@ -27,7 +27,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-RECONVERGED_M = 3.0
+RECONVERGED_M = 3.0  # reconverged: under this within 60 s of the event ...
+HOLD_M = 5.0  # ... and under this from then on (issue 16)
 
 
 def _plan(suite: Path, labels: list[str] | None, max_duration_s: float | None):  # noqa: ANN202
@@ -80,18 +81,21 @@ def _fault_end_s(run: Any) -> float | None:
     return max(ends) if ends else None
 
 
-def reconverge_s(t_s: np.ndarray, errors_m: np.ndarray, after_s: float, limit_m: float = RECONVERGED_M) -> float:
-    """Seconds from after_s to the first time from which the error stays under limit_m to the run's end (0 when
-    it never leaves; NaN when it never settles)."""
-    after = t_s >= after_s
-    if not after.any():
+def reconverge_s(t_s: np.ndarray, errors_m: np.ndarray, after_s: float, limit_m: float = RECONVERGED_M,
+                 hold_m: float = HOLD_M) -> float:
+    """Seconds from after_s to the first frame whose error is under limit_m and from which it stays under hold_m
+    to the run's end (issue 16: "reconverged" is under 3 m within 60 s and under 5 m from then on); 0 when that
+    holds from after_s on; NaN when no frame qualifies."""
+    idx = np.flatnonzero(t_s >= after_s)
+    if len(idx) == 0:
         return math.nan
-    bad = np.flatnonzero(after & (errors_m >= limit_m))
-    if len(bad) == 0:
-        return 0.0
-    if bad[-1] == len(t_s) - 1:
+    e = errors_m[idx]
+    over = np.flatnonzero(e >= hold_m)
+    first = over[-1] + 1 if len(over) else 0  # from here on the error stays under hold_m
+    under = np.flatnonzero(e[first:] < limit_m)
+    if len(under) == 0:
         return math.nan
-    return float(t_s[bad[-1] + 1] - after_s)
+    return float(t_s[idx[first + under[0]]] - after_s)
 
 
 def _row(label: str, method_dir: Path, fault_end_s: float | None) -> dict[str, Any]:

@@ -155,3 +155,20 @@ def test_the_scenario_lidar_check_uses_the_odometry_minimum():
     # a 6 m max range keeps only the 4.6 m ring; with 512 columns the two rings serve
     assert LidarConfig(beams=4, azimuth_steps=64, max_range_m=6.0, dropout=0.0).ground_returns_per_scan() == 64
     SensorsConfig(lidar=LidarConfig(beams=4, azimuth_steps=512))
+
+
+def test_reconverged_is_under_3_m_and_under_5_m_from_then_on():
+    """benchmarks/bench_reliability.py's time to reconverge, issue 16's definition, by hand."""
+    import sys
+
+    import numpy as np
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bench_reliability import reconverge_s
+
+    t = np.arange(10.0)
+    assert reconverge_s(t, np.array([9, 9, 2, 4, 4.5, 2, 1, 1, 1, 1.0]), 1.0) == 1.0  # 3-5 m after is fine
+    assert reconverge_s(t, np.array([9, 9, 2, 6, 4.5, 2, 1, 1, 1, 1.0]), 1.0) == 4.0  # 6 m: from after it
+    assert reconverge_s(t, np.array([1.0] * 10), 0.0) == 0.0
+    assert np.isnan(reconverge_s(t, np.array([1, 1, 1, 1, 1, 1, 1, 1, 1, 7.0]), 0.0))
+    assert np.isnan(reconverge_s(t, np.array([1.0] * 10), 20.0))
