@@ -5,9 +5,10 @@ Runs (or reads) every run of a suite (default benchmarks/suites/faults.toml) thr
 a finished result with the same resolved config is read, not run again (one folder per run, so a stopped
 benchmark goes on where it stopped). Then, per run and method, from its result files and the truth (scoring,
 never seen by the localizer): ATE, the fraction of frames the health says "lost", the time to reconverge after
-the fault's window (the first time after the window's end that the error is under 3 m and from which it stays under
-5 m, issue 16's "reconverged" when within 60 s; "-" when it never does, "n/a" without a timed fault), the health's precision / recall of "lost" for error > 5 m and of
-"not ok" for error > 3 m, and whether the run crashed (its exception's type). Pooled rows per method follow.
+the fault's window (the first time after the window's end that the error is under 3 m and from which it stays
+under 5 m, issue 16's "reconverged" when within 60 s; "-" when it never does, "n/a" without a timed fault), the
+health's precision / recall of "lost" for error > 5 m and of "not ok" for error > 3 m, and whether the run crashed
+(its exception's type). Pooled rows per method follow.
 
     python benchmarks/bench_reliability.py --out results/reliability --max-duration 60 --labels frame-drop,clean
 """
