@@ -92,8 +92,8 @@ class HealthConfig(Config):
     # than the best place near the estimate by this much NCC, on average over 15 s: the filter is locked on the
     # wrong place. Chosen on tuning world 60000 (session 9; SimiMapPose, recorded with the rule off): on the
     # clean drive the gain reached 0.085 at most; after 20 m kidnaps east and north it passed 0.1 within 7.4 and
-    # 6.6 s, pointing within 2.2 m of the truth. ColorMapPose's colour NCC never passed 0.03 there: the rule is
-    # SimiMapPose's, the colour ablation keeps the other rules
+    # 6.6 s, pointing within 2.2 m of the truth; on 60001 (clean at most 0.023) within 14.1 s. One threshold for
+    # both methods: ColorMapPose's clean gain stayed under 0.063; its kidnaps passed 0.1 on 60001 east only
     lost_wide_gain: float | None = 0.1
     # the odometry's own health (a gap, rejected ICP, IMU only): DEGRADED for this long after it last said not OK
     degraded_after_odom_fault_s: float | None = 3.0
