@@ -138,8 +138,8 @@ class HealthEvidence:
     curvature_xy_per_m2: float = math.nan
     curvature_yy_per_m2: float = math.nan
     odom_distance_m: float = math.nan  # the odometry's path length since the start (m; NaN: no odometry yet)
-    # the wide check (simimap.wide_check): the best far place's window-mean NCC less the estimate's, and that
-    # place's map-frame offset from the estimate (m); NaN: no check this window
+    # the wide check (simimap.wide_check): the best far place's window-mean NCC less the best near place's, and
+    # the far place's map-frame offset from the estimate (m); NaN: no check this window
     wide_gain: float = math.nan
     wide_dx_m: float = math.nan
     wide_dy_m: float = math.nan

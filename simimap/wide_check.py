@@ -64,6 +64,8 @@ class WideCheck:
         r = np.hypot(self._dx, self._dy)
         self._disc = r <= cfg.radius_m
         self._far = self._disc & (r >= cfg.min_offset_m)
+        self._disc_offsets = np.column_stack([self._dx[self._disc], self._dy[self._disc]])  # (K,2) for the corridor
+        self._size = 2 * n + 1
         self.reset()
 
     @property
@@ -71,7 +73,7 @@ class WideCheck:
         return self.cfg.radius_m > 0
 
     def reset(self) -> None:
-        size = 2 * self._n + 1
+        size = self._size
         self._surfaces: deque[tuple[float, np.ndarray]] = deque()
         self._sum = np.zeros((size, size))  # the window's sum and count of finite NCC per offset
         self._count = np.zeros((size, size), dtype=np.int64)
@@ -95,7 +97,7 @@ class WideCheck:
         # several land on one, NaN where none does
         col = np.rint((poses[0, ..., 0] - centre_map.x_m) / self.cfg.m_per_px).astype(int) + self._n
         row = np.rint((poses[0, ..., 1] - centre_map.y_m) / self.cfg.m_per_px).astype(int) + self._n
-        size = 2 * self._n + 1
+        size = self._size
         inside = (col >= 0) & (col < size) & (row >= 0) & (row < size) & np.isfinite(ncc[0])
         flat = row[inside] * size + col[inside]
         total = np.bincount(flat, weights=ncc[0][inside], minlength=size * size)
@@ -104,7 +106,7 @@ class WideCheck:
             grid = np.where(count > 0, total / np.maximum(count, 1), np.nan).reshape(size, size)
         keep = self._disc.copy()
         if self._route_distance is not None:
-            xy = np.column_stack([estimate_map.x_m + self._dx[self._disc], estimate_map.y_m + self._dy[self._disc]])
+            xy = self._disc_offsets + np.array([estimate_map.x_m, estimate_map.y_m])
             keep[self._disc] = self._route_distance.within(xy, self.cfg.route_corridor_m)
         keep[self._n, self._n] = True  # the estimate itself is always scored
         grid[~keep] = np.nan
