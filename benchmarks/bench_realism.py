@@ -113,7 +113,7 @@ def localization_row(scenario, seed: int | None, out: Path) -> list[dict]:
 
     if seed is not None:
         scenario = scenario.with_overrides(seed=seed)
-    source = SimulatedSource(scenario)
+    source = SimulatedSource(scenario, worker=True)  # the simulation on the other core: the same frames, faster
     result = Experiment(source, [*LOCALIZATION_METHODS, "odometry"], out).run()
     keys = ("distance_m", "frames", "ate_m", "lpe_m", "p95_error_m", "max_error_m", "within_3m", "within_5m",
             "diverged")

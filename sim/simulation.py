@@ -31,6 +31,7 @@ from collections import deque
 
 import mujoco
 import numpy as np
+from pydantic import field_validator
 from scipy.spatial.transform import Rotation, Slerp
 
 from sim.control import FollowerOutput, RouteFollower
@@ -63,6 +64,19 @@ class SimulationConfig(Config):
     rollover_tilt_deg: float = 55.0  # base z axis this far from vertical -> rolled over
     # render the cameras in a worker process, overlapping the LiDAR and physics (2 cores: ~1.5x faster)
     render_process: bool = False
+    # the cameras simulated (names of sim.ugv.constants.CAMERAS), None: all six. A run that localizes by day
+    # needs only the RGB ones (at night the IR ones): the others' images would be rendered and never read
+    cameras: tuple[str, ...] | None = None
+
+    @field_validator("cameras")
+    @classmethod
+    def _known_cameras(cls, v: tuple[str, ...] | None) -> tuple[str, ...] | None:
+        if v is not None:
+            unknown = [n for n in v if n not in C.CAMERAS]
+            if unknown or not v:
+                raise ValueError(f"cameras must name some of {C.CAMERAS}, got {v}")
+            v = tuple(n for n in C.CAMERAS if n in v)  # the rig's order, whatever order they were given in
+        return v
 
 
 class SimulationError(RuntimeError):
@@ -155,16 +169,22 @@ class Simulation:
 
         scenario, s = self.scenario, self.scenario.sensors
         mounts = self.realism.true_camera_mounts(camera_models(s.camera), lidar_pose_base(s.lidar))
+        names = self.cfg.cameras or C.CAMERAS
         if self.cfg.render_process:
             self.cameras = CameraProcess(self.world, scenario.drive.season, scenario.drive.time_of_day,
-                                         render_scene_cfg, s.camera, camera_mounts=mounts, sway=sway)
+                                         render_scene_cfg, s.camera, camera_mounts=mounts, sway=sway, names=names)
         else:
-            self.cameras = CameraRig(self.scene, s.camera)
+            self.cameras = CameraRig(self.scene, s.camera, names)
             set_camera_mounts(self.scene.model, *mounts)
             self._scene_sway = None if sway is None else SceneSway(self.scene.model, sway)
         self.realism.set_cameras(self.cameras.models, scenario.drive.season, scenario.drive.time_of_day)
 
     # --- public API ----------------------------------------------------------------------------------------
+    def close(self) -> None:
+        """Free the cameras' renderers (and stop the camera worker of `render_process`, freeing its memory)."""
+        if self.cameras is not None:
+            self.cameras.close()
+
     @property
     def rig(self) -> SensorRig:
         return self._rig

@@ -84,36 +84,46 @@ def _deskew_points(p, t, tk, phi_k, pos_k, R_end, p_end):
     """Kernel of `Motion.deskew`: per point, the rotation vector and position interpolated linearly between the
     knots (clamped at the ends, as np.interp), Rodrigues rotation into the reference frame, then
     R_end^T (q - p_end) into the target frame. One pass, no temporaries (the numpy version took 20 ms per
-    83k-point scan)."""
+    83k-point scan). The interpolated motion is computed once per distinct time: a LiDAR column's points share
+    their stamp, the BEV's camera points all have one (the same arithmetic on the same numbers: the same result,
+    at a fraction of the sines and cosines)."""
     n = p.shape[0]
     k_last = tk.shape[0] - 1
     out = np.empty((n, 3))
+    t_last = np.nan
+    wx = wy = wz = sa = sb = px = py = pz = dx = dy = dz = 0.0
     for i in range(n):
         ti = t[i]
-        j = np.searchsorted(tk, ti, side="right") - 1
-        if j < 0:
-            j, a = 0, 0.0
-        elif j >= k_last:
-            j, a = k_last - 1, 1.0
-        else:
-            a = (ti - tk[j]) / (tk[j + 1] - tk[j])
-        if k_last == 0:
-            j, a = 0, 0.0
-        jn = min(j + 1, k_last)
-        wx = phi_k[j, 0] + a * (phi_k[jn, 0] - phi_k[j, 0])
-        wy = phi_k[j, 1] + a * (phi_k[jn, 1] - phi_k[j, 1])
-        wz = phi_k[j, 2] + a * (phi_k[jn, 2] - phi_k[j, 2])
+        if ti != t_last:  # (NaN never equals: the first point always computes)
+            t_last = ti
+            j = np.searchsorted(tk, ti, side="right") - 1
+            if j < 0:
+                j, a = 0, 0.0
+            elif j >= k_last:
+                j, a = k_last - 1, 1.0
+            else:
+                a = (ti - tk[j]) / (tk[j + 1] - tk[j])
+            if k_last == 0:
+                j, a = 0, 0.0
+            jn = min(j + 1, k_last)
+            wx = phi_k[j, 0] + a * (phi_k[jn, 0] - phi_k[j, 0])
+            wy = phi_k[j, 1] + a * (phi_k[jn, 1] - phi_k[j, 1])
+            wz = phi_k[j, 2] + a * (phi_k[jn, 2] - phi_k[j, 2])
+            th = np.sqrt(wx * wx + wy * wy + wz * wz)
+            if th < 1e-8:
+                sa, sb = 1.0, 0.5
+            else:
+                sa, sb = np.sin(th) / th, (1.0 - np.cos(th)) / (th * th)
+            px, py, pz = pos_k[j, 0], pos_k[j, 1], pos_k[j, 2]  # kept apart: the sums below in the same order
+            dx = a * (pos_k[jn, 0] - px)
+            dy = a * (pos_k[jn, 1] - py)
+            dz = a * (pos_k[jn, 2] - pz)
         x, y, z = p[i, 0], p[i, 1], p[i, 2]
-        th = np.sqrt(wx * wx + wy * wy + wz * wz)
-        if th < 1e-8:
-            sa, sb = 1.0, 0.5
-        else:
-            sa, sb = np.sin(th) / th, (1.0 - np.cos(th)) / (th * th)
         c1x, c1y, c1z = wy * z - wz * y, wz * x - wx * z, wx * y - wy * x
         c2x, c2y, c2z = wy * c1z - wz * c1y, wz * c1x - wx * c1z, wx * c1y - wy * c1x
-        qx = x + sa * c1x + sb * c2x + pos_k[j, 0] + a * (pos_k[jn, 0] - pos_k[j, 0]) - p_end[0]
-        qy = y + sa * c1y + sb * c2y + pos_k[j, 1] + a * (pos_k[jn, 1] - pos_k[j, 1]) - p_end[1]
-        qz = z + sa * c1z + sb * c2z + pos_k[j, 2] + a * (pos_k[jn, 2] - pos_k[j, 2]) - p_end[2]
+        qx = x + sa * c1x + sb * c2x + px + dx - p_end[0]
+        qy = y + sa * c1y + sb * c2y + py + dy - p_end[1]
+        qz = z + sa * c1z + sb * c2z + pz + dz - p_end[2]
         out[i, 0] = R_end[0, 0] * qx + R_end[1, 0] * qy + R_end[2, 0] * qz
         out[i, 1] = R_end[0, 1] * qx + R_end[1, 1] * qy + R_end[2, 1] * qz
         out[i, 2] = R_end[0, 2] * qx + R_end[1, 2] * qy + R_end[2, 2] * qz

@@ -22,12 +22,15 @@ without MuJoCo. The simulator's recorder is sim/log.py.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import logging
 import os
+import queue
 import re
 import shutil
+import threading
 import uuid
 import zipfile
 import zlib
@@ -79,6 +82,15 @@ class Log:
     rig: SensorRig
     metadata: dict[str, Any]
     n_frames: int
+    skip_cameras: frozenset[str] = frozenset()  # cameras of the recorded rig whose images are not read
+
+    def with_cameras(self, modality: Modality) -> Log:
+        """This log with only the cameras of `modality` (rig and frames): the others' images are not decoded
+        (a PNG costs ~4 ms), for a localizer that never reads them (the BEV uses one modality). Images of a
+        camera the rig does not have are still read (FrameAudit counts them)."""
+        keep = tuple(c for c in self.rig.cameras if c.modality is modality)
+        skip = self.skip_cameras | {c.name for c in self.rig.cameras if c.modality is not modality}
+        return dataclasses.replace(self, rig=dataclasses.replace(self.rig, cameras=keep), skip_cameras=skip)
 
     def __len__(self) -> int:
         return self.n_frames
@@ -86,10 +98,12 @@ class Log:
     def __iter__(self) -> Iterator[Frame]:
         return self.frames()
 
-    def frames(self) -> Iterator[Frame]:
-        """Frames 0..n_frames-1, read one at a time."""
-        for i in range(self.n_frames):
-            yield self.frame(i)
+    def frames(self, read_ahead: int = 0) -> Iterator[Frame]:
+        """Frames 0..n_frames-1, read one at a time; with `read_ahead` > 0 a thread reads (and decodes) up to that
+        many frames ahead while the caller works on the current one (PNG decoding and zlib release the GIL). A
+        frame that cannot be read raises where it falls in the sequence, either way."""
+        frames = (self.frame(i) for i in range(self.n_frames))
+        return _read_ahead(frames, read_ahead) if read_ahead > 0 else frames
 
     def attachment(self, name: str) -> bytes:
         """The bytes of an attachment stored with write_log(attachments=...)."""
@@ -102,7 +116,42 @@ class Log:
         """Frame number i (0-based)."""
         if not 0 <= i < self.n_frames:
             raise IndexError(f"frame {i} out of range: the log {self.path} has {self.n_frames} frames")
-        return _read_frame(self.path / FRAMES_DIR, i)
+        return _read_frame(self.path / FRAMES_DIR, i, self.skip_cameras)
+
+
+def _read_ahead(items: Iterator[Frame], depth: int) -> Iterator[Frame]:
+    """`items` in order, produced by a daemon thread that runs up to `depth` items ahead; its exception is raised
+    here in its place. Stopping early (close, garbage collection) stops the thread at its next item."""
+    q: queue.Queue[tuple[bool, Any]] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def produce() -> None:
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        q.put((True, item), timeout=0.5)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put((False, None))
+        except BaseException as err:  # noqa: BLE001 - raised in the consumer, at the failing frame
+            q.put((False, err))
+
+    thread = threading.Thread(target=produce, name="log-read-ahead", daemon=True)
+    thread.start()
+    try:
+        while True:
+            ok, item = q.get()
+            if not ok:
+                if item is not None:
+                    raise item
+                return
+            yield item
+    finally:
+        stop.set()
 
 
 # ---------------------------------------------------------------------------------------------- rig <-> JSON
@@ -214,7 +263,8 @@ def _write_frame(frames_dir: Path, i: int, frame: Frame, compress: bool) -> None
     _savez(frames_dir / f"{stem}.npz", a, compress)
 
 
-def _read_frame(frames_dir: Path, i: int) -> Frame:
+def _read_frame(frames_dir: Path, i: int, skip_cameras: frozenset[str] = frozenset()) -> Frame:
+    """Frame i, without the images of `skip_cameras`."""
     stem = _frame_stem(i)
     p = frames_dir / f"{stem}.npz"
     try:
@@ -229,7 +279,7 @@ def _read_frame(frames_dir: Path, i: int) -> Frame:
         raise LogError(f"{p}: malformed frame file (array {bad[0]!r} holds {a[bad[0]].dtype}, not what the format "
                        "stores); the log is incomplete or was modified")
     try:
-        return _frame_from_arrays(a, frames_dir, stem)
+        return _frame_from_arrays(a, frames_dir, stem, skip_cameras)
     except LogError:
         raise
     except (KeyError, ValueError, TypeError, IndexError, OverflowError) as err:  # readable, not this format's arrays
@@ -237,8 +287,10 @@ def _read_frame(frames_dir: Path, i: int) -> Frame:
                        "modified") from None
 
 
-def _frame_from_arrays(a: dict[str, np.ndarray], frames_dir: Path, stem: str) -> Frame:
-    """A Frame from one frame file's arrays (KeyError, ValueError, TypeError where one is missing or malformed)."""
+def _frame_from_arrays(a: dict[str, np.ndarray], frames_dir: Path, stem: str,
+                       skip_cameras: frozenset[str]) -> Frame:
+    """A Frame from one frame file's arrays (KeyError, ValueError, TypeError where one is missing or malformed),
+    without the images of `skip_cameras`."""
     scan = None
     if "scan_t_s" in a:
         scan = LidarScan(t_s=float(a["scan_t_s"]), points_lidar_m=a["scan_points_lidar_m"],
@@ -254,13 +306,15 @@ def _frame_from_arrays(a: dict[str, np.ndarray], frames_dir: Path, stem: str) ->
                            v_map_m_s=a["truth_v_map_m_s"])
     images = []
     for name, t in zip(a["image_cameras"].tolist(), a["image_t_s"].tolist(), strict=True):
+        if name in skip_cameras:
+            continue
         ip = frames_dir / f"{stem}.{name}.png"
         data = ip.read_bytes() if ip.is_file() else None
         px = decode_png(data) if data is not None else None
         if px is None:
             why = "no such file" if data is None else png_damage(data) or "not decodable"
             raise LogError(f"{ip}: image missing or unreadable ({why}); the log is incomplete or was modified")
-        images.append(CameraImage(t_s=float(t), camera=name, pixels=np.ascontiguousarray(px[..., ::-1])))
+        images.append(CameraImage(t_s=float(t), camera=name, pixels=cv2.cvtColor(px, cv2.COLOR_BGR2RGB)))
     return Frame(
         index=int(a["index"]), t_s=float(a["t_s"]), scan=scan, images=tuple(images),
         imu=ImuSamples(t_s=a["imu_t_s"], gyro_rad_s=a["imu_gyro_rad_s"], accel_m_s2=a["imu_accel_m_s2"]),

@@ -92,7 +92,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = _scenario(args)
     out = _check_out(Path(args.out), args.force)
     on_frame = [bev_saver(_folder_arg("--save-bev", args.save_bev))] if args.save_bev else []
-    experiment = Experiment(SimulatedSource(scenario), select_methods(args.method), out, cache_dir=_cache_dir(args),
+    source = SimulatedSource(scenario, worker=not args.sim_in_process, render_process=args.render_process)
+    experiment = Experiment(source, select_methods(args.method), out, cache_dir=_cache_dir(args),
                             pipeline_overrides=_preset(args), on_frame=on_frame, progress=True,
                             command=_command_line(args))
     print(experiment.run().summary())
@@ -295,6 +296,12 @@ def build_parser() -> argparse.ArgumentParser:
     _out_args(r, "results directory", default="results/run")
     r.add_argument("--save-bev", metavar="DIR", help="also write the BEV image every 10 frames to DIR (PNG) "
                                                      "(default: none)")
+    r.add_argument("--sim-in-process", action="store_true",
+                   help="simulate in this process, between the localizer's frames (default: in a worker process "
+                        "that runs ahead, on a core of its own; the same frames and metrics either way)")
+    r.add_argument("--render-process", action="store_true",
+                   help="render the cameras in a process of their own, while the LiDAR is cast (default: "
+                        "rendered where the simulation runs)")
     r.set_defaults(func=cmd_run)
 
     rp = sub.add_parser("replay", help="localize a recorded sensor log (no simulator needed)")

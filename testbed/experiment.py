@@ -6,7 +6,7 @@ localizer, the evaluation and the writers. `simimap run`, `replay`, `localize` a
 run one.
 
     source.map_prior() ─► build_prior ─► MapPrior ──────────────┐
-    source.open() ─► first frame ─► start_pose ─► Localizer.run(frames) ─► RunRecord
+    source.open(BEV cameras) ─► first frame ─► start_pose ─► Localizer.run(frames) ─► RunRecord
                                                                  └─► ground_truth ─► write_results ─► DIR
 """
 
@@ -90,7 +90,7 @@ class Experiment:
         cfg = pipeline_config(self.source.night, self.pipeline_overrides)
         prior = self._prior_map()
         prior_wall_s = time.perf_counter() - t0
-        stream = self.source.open()
+        stream = self.source.open(cfg.bev.modality)
         described = self.source.describe()  # a recording's path, else the scenario's name: what errors name
         audit = FrameAudit(stream.rig, str(described.get("log") or described.get("bag") or self.source.scene))
         first, frames = _peek(audit.check(stream.frames))

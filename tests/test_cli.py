@@ -206,13 +206,14 @@ def test_progress_lines_for_a_log_file(monkeypatch, capsys):
 TIMING_KEYS = {"wall_s", "realtime_factor", "stage_ms", "sim_wall_s", "prior_wall_s", "sim_realtime_factor"}
 
 
-def test_same_seed_same_numbers_at_one_and_two_threads(tmp_path):
-    """Two runs of one scenario and seed, one with every library on 1 thread and one on 2, write the same
+def test_same_seed_same_numbers_at_one_and_two_threads_in_a_worker_or_not(tmp_path):
+    """Two runs of one scenario and seed, one with every library on 1 thread and the simulation in its worker
+    process (the default), one on 2 threads and the simulation in the localizer's process, write the same
     metrics.json (timing keys aside) and the same trajectories, byte for byte, for every method."""
     outs = []
-    for threads in ("1", "2"):
+    for threads, where in (("1", ()), ("2", ("--sim-in-process",))):
         out = tmp_path / f"t{threads}"
-        proc = simimap("--threads", threads, "run", "smoke", "--method", "all", "--max-duration", "8",
+        proc = simimap("--threads", threads, "run", "smoke", "--method", "all", "--max-duration", "8", *where,
                        "--out", str(out), "--cache-dir", str(tmp_path / "cache"))
         assert proc.returncode == 0, proc.stderr[-3000:]
         outs.append(out)

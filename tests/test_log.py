@@ -77,6 +77,29 @@ def test_round_trip_is_bitwise_exact(tmp_path):
     assert frames_equal(lg.frame(3), frames[3])
 
 
+def test_one_modality_and_read_ahead_give_the_same_frames(tmp_path):
+    """Log.with_cameras keeps one modality's cameras (rig and images; the others' PNGs are not read); frames read
+    ahead by a thread are the frames read in the caller's thread; a damaged frame raises at its place in both."""
+    rng = np.random.default_rng(1)
+    frames = _frames(rng, n=6)
+    lg = read_log(write_log(tmp_path / "log", _rig(), iter(frames), {}))
+    ir = lg.with_cameras(Modality.IR)
+    assert [c.name for c in ir.rig.cameras] == ["front_ir", "left_ir"]
+    for a, b in zip(frames, ir.frames(read_ahead=2), strict=True):
+        assert [im.camera for im in b.images] == [im.camera for im in a.images if im.camera.endswith("_ir")]
+        for im in b.images:
+            np.testing.assert_array_equal(im.pixels, a.image(im.camera).pixels)
+    for a, b in zip(lg.frames(), lg.frames(read_ahead=3), strict=True):
+        assert frames_equal(a, b)
+    (tmp_path / "log" / "frames" / "000004.front_rgb.png").unlink()  # an RGB image lost
+    assert len(list(ir.frames(read_ahead=2))) == 6  # not read for the IR cameras
+    got = []
+    with pytest.raises(LogError, match="000004.front_rgb.png: image missing"):
+        for f in lg.frames(read_ahead=2):
+            got.append(f.index)
+    assert got == [0, 1, 2, 3]
+
+
 def test_frames_equal_detects_a_one_bit_change():
     rng = np.random.default_rng(1)
     a = _frames(rng, 1)[0]

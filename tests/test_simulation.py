@@ -165,3 +165,34 @@ def test_render_process_gives_the_same_images(world):
         for x, y in zip(a.images, b.images, strict=True):
             assert x.t_s == y.t_s
             np.testing.assert_array_equal(x.pixels, y.pixels)
+
+
+def test_a_subset_of_cameras_gives_the_same_images(world):
+    """SimulationConfig.cameras: only the named cameras are simulated (the rig lists only them), and their images
+    are exactly those of a simulation of all six; other streams are untouched. A name that is no camera is refused."""
+    from pydantic import ValidationError
+
+    from sim.simulation import SimulationConfig
+
+    sc = _scenario(cameras=True)
+    small = SceneConfig(corridor_m=50.0, render_radius_m=40.0)
+    frames, rigs = {}, {}
+    for cams in (None, C.RGB_CAMERAS):
+        sim = Simulation(sc, world=world, seed=3, scene_cfg=small, cfg=SimulationConfig(cameras=cams))
+        try:
+            frames[cams], rigs[cams] = [sim.step_frame() for _ in range(5)], sim.rig
+        finally:
+            sim.close()
+    assert [c.name for c in rigs[C.RGB_CAMERAS].cameras] == list(C.RGB_CAMERAS)
+    assert len(rigs[None].cameras) == 6
+    assert sum(len(f.images) for f in frames[C.RGB_CAMERAS]) >= 6
+    for a, b in zip(frames[None], frames[C.RGB_CAMERAS], strict=True):
+        full = {im.camera: im for im in a.images}
+        assert [im.camera for im in b.images] == [n for n in C.RGB_CAMERAS if n in full]
+        for y in b.images:
+            assert y.t_s == full[y.camera].t_s
+            np.testing.assert_array_equal(y.pixels, full[y.camera].pixels)
+        np.testing.assert_array_equal(a.scan.points_lidar_m, b.scan.points_lidar_m)
+        np.testing.assert_array_equal(a.imu.accel_m_s2, b.imu.accel_m_s2)
+    with pytest.raises(ValidationError, match="cameras must name"):
+        SimulationConfig(cameras=("rgb_front", "thermal_top"))

@@ -243,7 +243,7 @@ class _GlView:
 
 # ---- rendering in a worker process ---------------------------------------------------------------------
 def _render_worker(conn, world, season, time_of_day, scene_cfg, cam_cfg, shm_name: str, camera_mounts=None,
-                   sway=None) -> None:
+                   sway=None, names: tuple[str, ...] = C.CAMERAS) -> None:
     """Worker process: builds the render scene, then renders each requested state (and instant, for the wind's
     sway) into shared memory."""
     import os
@@ -253,7 +253,7 @@ def _render_worker(conn, world, season, time_of_day, scene_cfg, cam_cfg, shm_nam
     from sim.world.build import build_scene
 
     scene = build_scene(world, season, time_of_day, scene_cfg)
-    rig = CameraRig(scene, cam_cfg)
+    rig = CameraRig(scene, cam_cfg, names)
     if camera_mounts is not None:  # realism hook: render from the true mounts (sim.realism.calibration)
         from sim.realism.calibration import set_camera_mounts
 
@@ -303,7 +303,7 @@ class CameraProcess:
     """
 
     def __init__(self, world, season, time_of_day, scene_cfg, cfg: CameraConfig, camera_mounts=None,
-                 sway=None) -> None:
+                 sway=None, names: tuple[str, ...] = C.CAMERAS) -> None:
         import dataclasses
         import multiprocessing as mp
         from multiprocessing import shared_memory
@@ -311,7 +311,7 @@ class CameraProcess:
         from simimap.geo import GeoFrame
 
         self.cfg = cfg
-        self.models = camera_models(cfg)
+        self.models = camera_models(cfg, names)
         n = len(self.models)
         self._shm = shared_memory.SharedMemory(create=True, size=n * cfg.height_px * cfg.width_px * 3)
         self._images = np.ndarray((n, cfg.height_px, cfg.width_px, 3), np.uint8, buffer=self._shm.buf)
@@ -323,7 +323,7 @@ class CameraProcess:
         self._proc = ctx.Process(
             target=_render_worker,
             daemon=True,
-            args=(child, world, season, time_of_day, scene_cfg, cfg, self._shm.name, camera_mounts, sway),
+            args=(child, world, season, time_of_day, scene_cfg, cfg, self._shm.name, camera_mounts, sway, names),
         )
         self._proc.start()
         child.close()

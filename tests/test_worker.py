@@ -1,0 +1,57 @@
+"""sim.worker: the simulation in a spawned process gives the in-process frames, bit for bit; stopping it early
+leaves no process behind; its errors are raised here, as their own type."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from synthetic_world import ensure_appearance, make_world
+
+from sim.scenario import load_scenario
+from sim.simulation import Simulation
+from sim.worker import SimulationWorker
+from simimap.logio import frames_equal
+
+ensure_appearance()
+
+
+def _scenario():
+    return load_scenario("smoke").with_overrides(**{
+        "sensors.cameras_enabled": False, "sensors.lidar.beams": 16, "sensors.lidar.azimuth_steps": 128,
+        "drive.max_duration_s": 1.0})
+
+
+@pytest.fixture(scope="module")
+def world():
+    return make_world(length_m=60.0, relief_m=2.0, scenario=_scenario())
+
+
+def test_worker_frames_equal_the_in_process_frames(world):
+    sc = _scenario()
+    sim = Simulation(sc, world=world, seed=5)
+    local = []
+    while not sim.done:
+        local.append(sim.step_frame())
+    worker = SimulationWorker(sc, world, seed=5)
+    remote = list(worker.frames())
+    assert len(remote) == len(local) >= 9
+    assert all(frames_equal(a, b) for a, b in zip(local, remote, strict=True))
+    assert worker.end is not None and worker.end.failure is None and worker.end.sim_wall_s > 0
+    np.testing.assert_array_equal(worker.rig.lidar.T_base_lidar, sim.rig.lidar.T_base_lidar)
+
+
+def test_stopping_early_stops_the_worker(world):
+    worker = SimulationWorker(_scenario(), world, seed=5, lookahead=1)
+    frames = worker.frames()
+    next(frames)
+    frames.close()  # the consumer stops after one frame: the worker, blocked on its full queue, is stopped
+    assert not worker._proc.is_alive()
+    assert worker.end is None
+
+
+def test_an_error_in_the_worker_is_raised_here(world):
+    broken = dataclasses.replace(world, route_xy_map_m=np.zeros((1, 2)))  # no route to follow
+    with pytest.raises(ValueError, match="route must be an"):
+        SimulationWorker(_scenario(), broken, seed=5)
