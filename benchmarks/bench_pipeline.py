@@ -56,8 +56,9 @@ STAGES = ("odometry", "bev", "similarity", "ncc_pf", "path_matching", "health", 
 def _child(config: str, args: argparse.Namespace) -> None:
     """Run one configuration in this process and write its result folder (args.result)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    for var in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")  # the CLI's default (testbed.cli._set_threads)
+    from testbed.cli import _set_threads
+
+    _set_threads(None)  # the CLI's default: one thread per library
     from testbed.experiment import Experiment
     from testbed.sources import LogSource, ScenarioOverrides, SimulatedSource, load_scenario
 

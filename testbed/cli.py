@@ -287,7 +287,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"simimap {code_version()}",
                    help="print the version and exit")
     p.add_argument("-v", "--verbose", action="store_true", help="log progress details (default: warnings only)")
-    p.add_argument("--threads", type=int, help="threads per library (torch, numba, BLAS) (default: 1)")
+    p.add_argument("--threads", type=int, help="threads per library (torch, numba, BLAS, the software renderer) "
+                                               "(default: 1)")
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("run", help="simulate a scenario and localize it")
@@ -356,7 +357,8 @@ def _set_threads(n: int | None) -> None:
     after another, and on a shared 2-core machine extra threads mostly spin (torch at 250x250 px: 47 ms on one
     thread, 590 ms on two while another process was busy). kiss-icp's registration and the U-Net always run on
     one thread: their parallel reductions would make the results depend on the thread count."""
-    for var in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    # LP_NUM_THREADS: Mesa's llvmpipe, the software rasterizer that renders the cameras
+    for var in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "LP_NUM_THREADS"):
         if n is not None:
             os.environ[var] = str(n)
         else:
