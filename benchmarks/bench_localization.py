@@ -98,8 +98,9 @@ def _ncc_speed(args, np, rng, rasters) -> tuple[dict, list[tuple]]:
     results per raster and the table rows."""
     from synthetic_maps import bev_from_map
 
-    from simimap.matching import ncc_fast, ncc_reference, snap_poses
+    from simimap.matching import ncc_fast, snap_poses
     from simimap.particle_filter import PF_CONFIGS, ParticleFilter
+    from simimap.reference import ncc_reference
     from simimap.types import Pose2
 
     m = 0.2

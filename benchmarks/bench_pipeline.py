@@ -27,6 +27,10 @@ hashing and per-point lookups, not arithmetic).
 
     python benchmarks/bench_pipeline.py --log LOG [--scene default] [--max-duration S] [--only run,replay]
         --out DIR
+    python benchmarks/bench_pipeline.py --seeds 0,1,2 [--scene default] [--max-duration S] --out DIR
+
+The second form is the accuracy check: every method on the fast path and on the reference path (the reference
+NCC, in-process simulation, all cameras), one run per seed, their mean ATE / LPE side by side (DIR/accuracy.md).
 
 Results: DIR/pipeline.json and DIR/pipeline.md (the README's table). Each configuration's result folder stays in
 DIR/runs/ (metrics.json), and a configuration already measured there is not run again (delete it to rerun).
@@ -48,6 +52,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 CONFIGS = ("run", "run_all", "run_reference", "replay", "replay_reference")
+ACCURACY_CONFIGS = ("run_all", "run_all_reference")  # per seed with --seeds: every method, fast and reference
 REFERENCE_NCC = {"method": {"ncc": {"method": "reference"}}}
 STAGES = ("odometry", "bev", "similarity", "ncc_pf", "path_matching", "health", "predict")
 
@@ -63,10 +68,10 @@ def _child(config: str, args: argparse.Namespace) -> None:
     from testbed.sources import LogSource, ScenarioOverrides, SimulatedSource, load_scenario
 
     reference = config.endswith("_reference")
-    methods = ("simimappose", "colormappose", "odometry") if config == "run_all" else ("simimappose",)
+    methods = ("simimappose", "colormappose", "odometry") if config.startswith("run_all") else ("simimappose",)
     counter = _WorkCounter() if config == "replay" else None
     if config.startswith("run"):
-        scenario = load_scenario(args.scene, ScenarioOverrides(max_duration_s=args.max_duration))
+        scenario = load_scenario(args.scene, ScenarioOverrides(max_duration_s=args.max_duration, seed=args.seed))
         source = SimulatedSource(scenario, worker=not reference, cameras="all" if reference else "bev")
     else:
         source = LogSource(Path(args.log), cameras="all" if reference else "bev", read_ahead=0 if reference else None)
@@ -181,6 +186,7 @@ def _tree_rss_bytes(pid: int) -> int:
 def _measure(config: str, args: argparse.Namespace, result: Path) -> dict[str, Any]:
     cmd = [sys.executable, __file__, "--child", config, "--result", str(result), "--scene", args.scene,
            "--max-duration", str(args.max_duration or 0)] + (["--log", str(args.log)] if args.log else [])
+    cmd += ["--seed", str(args.seed)] if args.seed is not None else []
     proc = subprocess.Popen(cmd, cwd=ROOT)
     peak = [0]
     done = threading.Event()
@@ -289,8 +295,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scene", default="default")
     ap.add_argument("--max-duration", type=float, default=0.0, help="cap the simulated drives (s; 0: whole route)")
     ap.add_argument("--only", default=",".join(CONFIGS), help=f"comma-separated subset of {CONFIGS}")
+    ap.add_argument("--seeds", help="the accuracy check instead: every method, fast and reference path, on the "
+                                    "scene with each of these comma-separated seeds (mean ATE / LPE compared)")
     ap.add_argument("--out", type=Path)
-    ap.add_argument("--child", choices=CONFIGS, help=argparse.SUPPRESS)
+    ap.add_argument("--seed", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--child", choices=CONFIGS + ACCURACY_CONFIGS[1:], help=argparse.SUPPRESS)
     ap.add_argument("--result", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.max_duration <= 0:
@@ -300,6 +309,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.out is None:
         ap.error("--out is required")
+    if args.seeds:
+        return accuracy(args, [int(x) for x in args.seeds.split(",")])
     configs = [c for c in args.only.split(",") if c]
     bad = [c for c in configs if c not in CONFIGS]
     if bad:
@@ -326,6 +337,33 @@ def main(argv: list[str] | None = None) -> int:
                                                         "floors_ms": floors}, indent=1))
     md = table(results, floors, cores, macs)
     (args.out / "pipeline.md").write_text(md)
+    print(md)
+    return 0
+
+
+def accuracy(args: argparse.Namespace, seeds: list[int]) -> int:
+    """Issue 15's accuracy check: mean ATE and LPE per method over `seeds`, this path against the reference."""
+    rows: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    for seed in seeds:
+        args.seed = seed
+        for config in ACCURACY_CONFIGS:
+            result = args.out / "runs" / f"{config}-seed{seed}"
+            if not (result / "peak_rss.json").exists():
+                print(f"{config} seed {seed}: running", flush=True)
+                _measure(config, args, result)
+            for method in ("simimappose", "colormappose", "odometry"):
+                m = json.loads((result / method / "metrics.json").read_text())
+                rows.setdefault((method, config), []).append((m["ate_m"], m["lpe_m"]))
+    lines = [f"seeds {seeds}, {args.scene}, max duration {args.max_duration or 'whole route'} s", "",
+             "| method | ATE m (this / reference) | LPE m (this / reference) | within max(10 %, 0.05 m) |",
+             "|---|---|---|---|"]
+    for method in ("simimappose", "colormappose", "odometry"):
+        (a_ate, a_lpe), (r_ate, r_lpe) = (tuple(sum(v) / len(v) for v in zip(*rows[(method, c)], strict=True))
+                                          for c in ACCURACY_CONFIGS)
+        ok = all(abs(a - r) <= max(0.1 * r, 0.05) for a, r in ((a_ate, r_ate), (a_lpe, r_lpe)))
+        lines.append(f"| {method} | {a_ate:.3f} / {r_ate:.3f} | {a_lpe:.3f} / {r_lpe:.3f} | {'yes' if ok else 'no'} |")
+    md = "\n".join(lines) + "\n"
+    (args.out / "accuracy.md").write_text(md)
     print(md)
     return 0
 

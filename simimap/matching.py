@@ -11,8 +11,8 @@ zero outside the map), sum_m the sum over observed pixels.
 
 Two evaluations of the same quantity:
 
-- `ncc_reference`: the literal one. For each pose, warp (rotate + crop) an H x W patch of the map and
-  correlate.
+- `ncc_reference` (in `simimap.reference`, with the project's other reference paths): the literal one. For
+  each pose, warp (rotate + crop) an H x W patch of the map and correlate.
 - `ncc_fast`: exact on a discretization. Poses are snapped to a yaw grid (`yaw_bin_deg`) and, per yaw, to a
   lattice of one BEV pixel along the vehicle's axes (`snap_poses`). All poses of one yaw bin are then integer
   pixel shifts of each other *in the rotated patch*, so the map is warped once per bin into a window that
@@ -110,12 +110,12 @@ def warp_patch(
     return _warp(raster.pixels, A, bev_shape[1], bev_shape[0])
 
 
-def _as_hwc(img: np.ndarray) -> np.ndarray:
+def as_hwc(img: np.ndarray) -> np.ndarray:
     img = np.asarray(img)
     return (img[..., None] if img.ndim == 2 else img).astype(np.float32, copy=False)
 
 
-def _check(raster: GeoRaster, bev: np.ndarray, observed: np.ndarray, poses: np.ndarray) -> np.ndarray:
+def check_inputs(raster: GeoRaster, bev: np.ndarray, observed: np.ndarray, poses: np.ndarray) -> np.ndarray:
     if observed.shape != bev.shape[:2]:
         raise ValueError(f"observed mask {observed.shape} must match the BEV image {bev.shape[:2]}")
     ch_b = 1 if bev.ndim == 2 else bev.shape[2]
@@ -131,7 +131,7 @@ def _check(raster: GeoRaster, bev: np.ndarray, observed: np.ndarray, poses: np.n
     return p
 
 
-def _ncc_from_sums(num: np.ndarray, gg: float, ss: np.ndarray) -> np.ndarray:
+def ncc_from_sums(num: np.ndarray, gg: float, ss: np.ndarray) -> np.ndarray:
     den = np.sqrt(gg * ss)
     out = np.zeros_like(num, dtype=np.float64)
     ok = den > 1e-12
@@ -146,42 +146,7 @@ def _zncc_from_sums(num: np.ndarray, ss: np.ndarray, s1: np.ndarray, gg: float, 
     if n == 0:
         return np.zeros(len(num))
     vs = ss - np.sum(s1 * s1, axis=1) / n
-    return _ncc_from_sums(num, gg, np.maximum(vs, 0.0))
-
-
-# ------------------------------------------------------------------------------------------------------------
-# reference
-
-
-def ncc_reference(
-    raster: GeoRaster,
-    bev: np.ndarray,
-    observed: np.ndarray,
-    poses: np.ndarray,
-    bev_m_per_px: float,
-    zero_mean: bool = False,
-) -> np.ndarray:
-    """Eq. 3 per pose, literally: warp one patch per pose and correlate over observed pixels.
-
-    raster: map (H_m,W_m[,C]); bev: (H,W[,C]) vehicle-aligned; observed: (H,W) bool; poses (N,3).
-    zero_mean: subtract each channel's mean over the observed pixels from G and S first (ZNCC, not the
-    paper's eq. 3: an option, measured against it). Returns (N,) float64 NCC (0 where a denominator vanishes).
-    """
-    p = _check(raster, bev, observed, poses)
-    g = _as_hwc(bev).astype(np.float64) * observed[..., None]
-    m = observed[..., None]
-    n_obs = int(observed.sum())
-    out = np.zeros(len(p))
-    for i, pose in enumerate(p):
-        s = warp_patch(raster, pose, observed.shape, bev_m_per_px).astype(np.float64)
-        gi = g
-        if zero_mean and n_obs:
-            s = (s - np.sum(s * m, axis=(0, 1)) / n_obs) * m
-            gi = (g - np.sum(g, axis=(0, 1)) / n_obs) * m
-        out[i] = _ncc_from_sums(
-            np.array([np.sum(gi * s)]), float(np.sum(gi * gi)), np.array([np.sum(s * s * m)])
-        )[0]
-    return out
+    return ncc_from_sums(num, gg, np.maximum(vs, 0.0))
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -294,7 +259,7 @@ def _centred(g: np.ndarray, observed: np.ndarray) -> np.ndarray:
 
 
 def _prepare_bev(bev: np.ndarray, observed: np.ndarray, zero_mean: bool = False) -> _Bev:
-    g = _as_hwc(bev)
+    g = as_hwc(bev)
     h, w, c = g.shape
     m = observed.astype(np.float32)
     if zero_mean:
@@ -348,7 +313,7 @@ def ncc_fast(
     (H + spread) x (W + spread) pixels per occupied yaw bin plus 2·H·W·C multiply-adds per pose (plus H·W·C
     more with zero_mean).
     """
-    p = _check(raster, bev, observed, poses)
+    p = check_inputs(raster, bev, observed, poses)
     pb = _prepare_bev(bev, observed, zero_mean)
     return _ncc_fast_prepared(raster, pb, p, bev_m_per_px, yaw_bin_deg, zero_mean)
 
@@ -372,7 +337,7 @@ def _ncc_fast_prepared(
             s1 = _shift_channel_sums(win, pb.mask, dr, dc)
             out[sel] = _zncc_from_sums(num, ss, s1, pb.gg, pb.n_obs)
         else:
-            out[sel] = _ncc_from_sums(num, pb.gg, np.maximum(ss, 0.0))
+            out[sel] = ncc_from_sums(num, pb.gg, np.maximum(ss, 0.0))
     return out
 
 
@@ -403,7 +368,7 @@ def ncc_dense(
     yaws = np.atleast_1d(np.asarray(yaws_rad, dtype=np.float64))
     h, w = observed.shape
     m = bev_m_per_px
-    g = _centred(_as_hwc(bev), observed) if zero_mean else _as_hwc(bev)
+    g = _centred(as_hwc(bev), observed) if zero_mean else as_hwc(bev)
     gm = g * observed[..., None]
     mask = observed.astype(np.float32)
     gg = float(np.sum(gm.astype(np.float64) ** 2))
@@ -433,7 +398,7 @@ def ncc_dense(
             ).astype(np.float64)
             ncc[iy] = _zncc_from_sums(num.ravel(), ss.ravel(), s1, gg, n_obs).reshape(n, n)
         else:
-            ncc[iy] = _ncc_from_sums(num.ravel(), gg, np.maximum(ss.ravel(), 0.0)).reshape(n, n)
+            ncc[iy] = ncc_from_sums(num.ravel(), gg, np.maximum(ss.ravel(), 0.0)).reshape(n, n)
         d = np.arange(n)
         fwd = anchor_fl[0] - d[:, None] * m + 0 * d[None, :]
         left = anchor_fl[1] - d[None, :] * m + 0 * d[:, None]
@@ -465,5 +430,7 @@ class NccMatcher:
     ) -> np.ndarray:
         """(N,) NCC of the BEV (H,W[,C]) with mask (H,W) at poses (N,3)."""
         if self.method == "reference":
+            from simimap.reference import ncc_reference  # (it builds on this module's helpers)
+
             return ncc_reference(self.raster, bev, observed, poses, bev_m_per_px, self.zero_mean)
         return ncc_fast(self.raster, bev, observed, poses, bev_m_per_px, self.yaw_bin_deg, self.zero_mean)

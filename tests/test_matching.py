@@ -12,11 +12,11 @@ from simimap.matching import (
     NccMatcher,
     ncc_dense,
     ncc_fast,
-    ncc_reference,
     patch_affine,
     snap_poses,
     warp_patch,
 )
+from simimap.reference import ncc_reference
 
 M = 0.2
 

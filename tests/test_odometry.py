@@ -254,6 +254,25 @@ def test_deskew_recovers_undistorted_scan(drive: SyntheticDrive) -> None:
     assert np.median(err_desk) < 0.1 * np.median(err_raw)
 
 
+def test_deskew_kernel_equals_the_reference_bit_for_bit() -> None:
+    """simimap.deskew computes the interpolated motion once per distinct stamp; simimap.reference's kernel per
+    point: the same points, bit for bit, on a real scan (shared column stamps) and on points of one stamp (BEV)."""
+    from simimap.deskew import _deskew_points
+    from simimap.reference import deskew_points_reference
+
+    drive = SyntheticDrive(seed=3)  # its own: the module's drive's noise stream is shared by the tests after
+    t = 1.0
+    scan = drive.scan(t, distort=True)
+    prop = integrate_imu(t - 1 / RATE_HZ, t, drive.imu(t - 1 / RATE_HZ - 0.01, t), np.eye(3), np.zeros(3),
+                         np.array([0.01, -0.02, 0.3]), np.array([4.0, 0.1, 0.0]))
+    T_to = prop.transform_at(t - 0.03)
+    p = np.ascontiguousarray(scan.points_lidar_m)
+    assert len(np.unique(scan.t_point_s)) < len(p) / 4  # columns share their stamps
+    for stamps in (np.ascontiguousarray(scan.t_point_s), np.full(len(p), t - 0.02)):
+        args = (p, stamps, prop.t_knots_s, prop.phi_knots, prop.p_knots_m, T_to[:3, :3].copy(), T_to[:3, 3].copy())
+        assert np.array_equal(_deskew_points(*args), deskew_points_reference(*args))
+
+
 def test_known_motion_recovered(drive: SyntheticDrive) -> None:
     outs, errs = run(drive, 25, OdometryConfig())
     assert all(o.health is Health.OK for o in outs[1:])

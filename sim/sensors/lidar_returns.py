@@ -31,7 +31,7 @@ class VegetationGrid(NamedTuple):
 LAYER_STEP_M = 0.1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _above_layer_top(t, ox, oy, oz, dx, dy, dz, layer, terrain):
     """Height (m) of the ray point o + t d above the vegetation layer's top there (terrain + layer height,
     nearest layer cell, 0 outside the layer's canvas)."""
@@ -47,7 +47,7 @@ def _above_layer_top(t, ox, oy, oz, dx, dy, dz, layer, terrain):
     return oz + t * dz - bilinear_height(x, y, z, tx_min, ty_max, 1.0 / t_m, z.shape[0], z.shape[1]) - h
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def layer_entry_range(r, ox, oy, oz, dx, dy, dz, layer, terrain, step):
     """Range (m) along the ray (origin o, unit direction d, map frame) at which it enters the vegetation layer
     before its ground hit at range r: marched back from the hit in `step`s over the real terrain and layer
