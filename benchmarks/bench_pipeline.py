@@ -3,7 +3,7 @@ memory, the work each stage does and the floor that work implies on one core, an
 run.
 
 Configurations (each in a fresh child process, so that its peak memory is its own; the whole process tree's RSS
-is sampled every 0.2 s, the simulation worker included):
+is sampled every 0.2 s, the simulation worker included; peak_rss.json also holds the main process's own peak):
 
 - `run`: `simimap run SCENE --method simimappose` as the CLI runs it: the simulation in a worker process that
   runs ahead, the BEV's cameras only (RGB by day).
@@ -162,8 +162,8 @@ def _unet_macs(sim: Any, bev: Any) -> float:
 
 
 # ---------------------------------------------------------------------------------------------------- the parent
-def _tree_rss_bytes(pid: int) -> int:
-    """RSS of a process and all its descendants (Linux /proc)."""
+def _tree_rss_bytes(pid: int) -> dict[int, int]:
+    """RSS of a process and of each of its descendants, by pid (Linux /proc)."""
     children: dict[int, list[int]] = {}
     rss: dict[int, int] = {}
     for d in Path("/proc").iterdir():
@@ -175,12 +175,12 @@ def _tree_rss_bytes(pid: int) -> int:
             rss[int(d.name)] = int(fields[21]) * os.sysconf("SC_PAGE_SIZE")
         except (OSError, IndexError, ValueError):
             continue
-    total, todo = 0, [pid]
+    out, todo = {}, [pid]
     while todo:
         p = todo.pop()
-        total += rss.get(p, 0)
+        out[p] = rss.get(p, 0)
         todo.extend(children.get(p, ()))
-    return total
+    return out
 
 
 def _measure(config: str, args: argparse.Namespace, result: Path) -> dict[str, Any]:
@@ -188,12 +188,13 @@ def _measure(config: str, args: argparse.Namespace, result: Path) -> dict[str, A
            "--max-duration", str(args.max_duration or 0)] + (["--log", str(args.log)] if args.log else [])
     cmd += ["--seed", str(args.seed)] if args.seed is not None else []
     proc = subprocess.Popen(cmd, cwd=ROOT)
-    peak = [0]
+    peak = [0, 0]  # the whole tree's, the main process's
     done = threading.Event()
 
     def sample() -> None:
         while not done.wait(0.2):
-            peak[0] = max(peak[0], _tree_rss_bytes(proc.pid))
+            rss = _tree_rss_bytes(proc.pid)
+            peak[0], peak[1] = max(peak[0], sum(rss.values())), max(peak[1], rss.get(proc.pid, 0))
 
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
@@ -202,7 +203,7 @@ def _measure(config: str, args: argparse.Namespace, result: Path) -> dict[str, A
     sampler.join()
     if rc != 0:
         raise SystemExit(f"configuration {config} failed (exit {rc})")
-    (result / "peak_rss.json").write_text(json.dumps({"peak_rss_gb": peak[0] / 1e9}))
+    (result / "peak_rss.json").write_text(json.dumps({"peak_rss_gb": peak[0] / 1e9, "peak_rss_main_gb": peak[1] / 1e9}))
     return _read(result)
 
 
