@@ -80,12 +80,8 @@ class SimulationWorker:
 
     def __init__(self, scenario: Scenario, world: World, seed: int, cfg: SimulationConfig | None = None,
                  lookahead: int = 4) -> None:
-        from simimap.geo import GeoFrame
-
         ctx = mp.get_context("spawn")
         self._queue = ctx.Queue(maxsize=lookahead)
-        g = world.geo  # a fresh GeoFrame: its cached pyproj transformers are not sent to the worker
-        world = dataclasses.replace(world, geo=GeoFrame(g.epsg, g.origin_easting_m, g.origin_northing_m))
         # not a daemon, so that it may start the camera worker of SimulationConfig.render_process; stopped at exit
         self._proc = ctx.Process(target=_simulation_worker, args=(self._queue, scenario, world, seed, cfg),
                                  name="simulation")

@@ -39,6 +39,11 @@ class GeoFrame:
         e, n = Transformer.from_crs(4326, epsg, always_xy=True).transform(lon_deg, lat_deg)
         return GeoFrame(epsg, float(e), float(n))
 
+    def __getstate__(self) -> dict:
+        """Pickled (sent to a worker process) without the cached pyproj transformers: they are rebuilt there on
+        first use."""
+        return {k: v for k, v in self.__dict__.items() if k not in ("_to_lonlat", "_from_lonlat")}
+
     @cached_property
     def _to_lonlat(self) -> Transformer:
         return Transformer.from_crs(self.epsg, 4326, always_xy=True)

@@ -62,3 +62,16 @@ def test_same_seed_same_fix_and_bad_pose():
     assert a == b
     with pytest.raises(ValueError, match="4,4"):
         g.measure(1.0, np.eye(3), np.random.default_rng(0))
+
+
+def test_a_geo_frame_pickles_without_its_cached_transformers():
+    """Sent to a worker process (sim.worker, the camera worker), a GeoFrame leaves its cached pyproj transformers
+    behind and converts the same on the other side."""
+    import pickle
+
+    g = GeoFrame(32648, 500000.0, 4200000.0)
+    xy = np.array([[12.5, -3.0]])
+    lonlat = g.map_to_lonlat(xy)
+    h = pickle.loads(pickle.dumps(g))
+    assert h == g and "_to_lonlat" not in h.__dict__
+    np.testing.assert_array_equal(h.map_to_lonlat(xy), lonlat)

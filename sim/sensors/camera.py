@@ -304,20 +304,14 @@ class CameraProcess:
 
     def __init__(self, world, season, time_of_day, scene_cfg, cfg: CameraConfig, camera_mounts=None,
                  sway=None, names: tuple[str, ...] = C.CAMERAS) -> None:
-        import dataclasses
         import multiprocessing as mp
         from multiprocessing import shared_memory
-
-        from simimap.geo import GeoFrame
 
         self.cfg = cfg
         self.models = camera_models(cfg, names)
         n = len(self.models)
         self._shm = shared_memory.SharedMemory(create=True, size=n * cfg.height_px * cfg.width_px * 3)
         self._images = np.ndarray((n, cfg.height_px, cfg.width_px, 3), np.uint8, buffer=self._shm.buf)
-        # a fresh GeoFrame: its cached pyproj transformers are not sent to the worker
-        g = world.geo
-        world = dataclasses.replace(world, geo=GeoFrame(g.epsg, g.origin_easting_m, g.origin_northing_m))
         ctx = mp.get_context("spawn")  # EGL contexts do not survive fork (DESIGN.md)
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(
