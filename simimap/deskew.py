@@ -80,13 +80,14 @@ class Motion:
 
 
 @numba.njit(cache=True)
-def _deskew_points(p, t, tk, phi_k, pos_k, R_end, p_end):
+def _deskew_points(p, t, tk, phi_k, pos_k, R_end, p_end, reuse_stamp=True):
     """Kernel of `Motion.deskew`: per point, the rotation vector and position interpolated linearly between the
     knots (clamped at the ends, as np.interp), Rodrigues rotation into the reference frame, then
     R_end^T (q - p_end) into the target frame. One pass, no temporaries (the numpy version took 20 ms per
     83k-point scan). The interpolated motion is computed once per distinct time: a LiDAR column's points share
     their stamp, the BEV's camera points all have one (the same arithmetic on the same numbers: the same result,
-    at a fraction of the sines and cosines)."""
+    at a fraction of the sines and cosines). `reuse_stamp=False` computes it for every point: the reference
+    (simimap.reference.deskew_points_reference)."""
     n = p.shape[0]
     k_last = tk.shape[0] - 1
     out = np.empty((n, 3))
@@ -94,7 +95,7 @@ def _deskew_points(p, t, tk, phi_k, pos_k, R_end, p_end):
     wx = wy = wz = sa = sb = px = py = pz = dx = dy = dz = 0.0
     for i in range(n):
         ti = t[i]
-        if ti != t_last:  # (NaN never equals: the first point always computes)
+        if not reuse_stamp or ti != t_last:  # (NaN never equals: the first point always computes)
             t_last = ti
             j = np.searchsorted(tk, ti, side="right") - 1
             if j < 0:
