@@ -54,7 +54,6 @@ sys.path.insert(0, str(ROOT))
 CONFIGS = ("run", "run_all", "run_reference", "replay", "replay_reference")
 ACCURACY_CONFIGS = ("run_all", "run_all_reference")  # per seed with --seeds: every method, fast and reference
 REFERENCE_NCC = {"method": {"ncc": {"method": "reference"}}}
-STAGES = ("odometry", "bev", "similarity", "ncc_pf", "path_matching", "health", "predict")
 
 
 # --------------------------------------------------------------------------------------- one configuration (child)
@@ -213,11 +212,11 @@ def _read(result: Path) -> dict[str, Any]:
     if not metrics_path.exists():
         metrics_path = result / "simimappose" / "metrics.json"
     m = json.loads(metrics_path.read_text())
-    frames = round(m["sim_time_s"] * 10) if "sim_time_s" in m else None
-    out = {"command_wall_s": bench["command_wall_s"], "peak_rss_gb": json.loads(
-        (result / "peak_rss.json").read_text())["peak_rss_gb"], "ate_m": m["ate_m"], "lpe_m": m["lpe_m"],
-        "stage_ms": m["stage_ms"], "loc_wall_s": m["wall_s"], "loc_realtime_factor": m["realtime_factor"],
-        "sim_wall_s": m.get("sim_wall_s"), "frames": frames}
+    rss = json.loads((result / "peak_rss.json").read_text())
+    out = {"command_wall_s": bench["command_wall_s"], "peak_rss_gb": rss["peak_rss_gb"],
+           "peak_rss_main_gb": rss.get("peak_rss_main_gb"), "ate_m": m["ate_m"], "lpe_m": m["lpe_m"],
+           "stage_ms": m["stage_ms"], "loc_wall_s": m["wall_s"], "loc_realtime_factor": m["realtime_factor"],
+           "sim_wall_s": m.get("sim_wall_s"), "frames": m["frames"]}
     out["sim_time_s"] = m["wall_s"] * m["realtime_factor"]
     out["command_realtime_factor"] = out["sim_time_s"] / bench["command_wall_s"]
     if "work" in bench:
