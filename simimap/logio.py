@@ -125,20 +125,24 @@ def _read_ahead(items: Iterator[Frame], depth: int) -> Iterator[Frame]:
     q: queue.Queue[tuple[bool, Any]] = queue.Queue(maxsize=depth)
     stop = threading.Event()
 
+    def put(entry: tuple[bool, Any]) -> bool:
+        """Queue an entry unless the consumer has stopped (then False)."""
+        while not stop.is_set():
+            try:
+                q.put(entry, timeout=0.5)
+                return True
+            except queue.Full:
+                continue
+        return False
+
     def produce() -> None:
         try:
             for item in items:
-                while not stop.is_set():
-                    try:
-                        q.put((True, item), timeout=0.5)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
+                if not put((True, item)):
                     return
-            q.put((False, None))
+            put((False, None))
         except BaseException as err:  # noqa: BLE001 - raised in the consumer, at the failing frame
-            q.put((False, err))
+            put((False, err))
 
     thread = threading.Thread(target=produce, name="log-read-ahead", daemon=True)
     thread.start()
