@@ -27,10 +27,8 @@ import io
 import json
 import logging
 import os
-import queue
 import re
 import shutil
-import threading
 import uuid
 import zipfile
 import zlib
@@ -43,6 +41,7 @@ import cv2
 import numpy as np
 
 from simimap.atomic import move_into_place
+from simimap.read_ahead import read_ahead_of
 from simimap.types import (
     CameraImage,
     CameraModel,
@@ -103,7 +102,7 @@ class Log:
         many frames ahead while the caller works on the current one (PNG decoding and zlib release the GIL). A
         frame that cannot be read raises where it falls in the sequence, either way."""
         frames = (self.frame(i) for i in range(self.n_frames))
-        return _read_ahead(frames, read_ahead) if read_ahead > 0 else frames
+        return read_ahead_of(frames, read_ahead) if read_ahead > 0 else frames
 
     def attachment(self, name: str) -> bytes:
         """The bytes of an attachment stored with write_log(attachments=...)."""
@@ -117,45 +116,6 @@ class Log:
         if not 0 <= i < self.n_frames:
             raise IndexError(f"frame {i} out of range: the log {self.path} has {self.n_frames} frames")
         return _read_frame(self.path / FRAMES_DIR, i, self.skip_cameras)
-
-
-def _read_ahead(items: Iterator[Frame], depth: int) -> Iterator[Frame]:
-    """`items` in order, produced by a daemon thread that runs up to `depth` items ahead; its exception is raised
-    here in its place. Stopping early (close, garbage collection) stops the thread at its next item."""
-    q: queue.Queue[tuple[bool, Any]] = queue.Queue(maxsize=depth)
-    stop = threading.Event()
-
-    def put(entry: tuple[bool, Any]) -> bool:
-        """Queue an entry unless the consumer has stopped (then False)."""
-        while not stop.is_set():
-            try:
-                q.put(entry, timeout=0.5)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def produce() -> None:
-        try:
-            for item in items:
-                if not put((True, item)):
-                    return
-            put((False, None))
-        except BaseException as err:  # noqa: BLE001 - raised in the consumer, at the failing frame
-            put((False, err))
-
-    thread = threading.Thread(target=produce, name="log-read-ahead", daemon=True)
-    thread.start()
-    try:
-        while True:
-            ok, item = q.get()
-            if not ok:
-                if item is not None:
-                    raise item
-                return
-            yield item
-    finally:
-        stop.set()
 
 
 # ---------------------------------------------------------------------------------------------- rig <-> JSON
