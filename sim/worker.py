@@ -88,7 +88,14 @@ class SimulationWorker:
         self._proc.start()
         atexit.register(self.close)
         self.end: WorkerEnd | None = None  # set once the last frame is read
-        self.rig: SensorRig = self._expect("rig")
+        self._rig: SensorRig | None = None
+
+    @property
+    def rig(self) -> SensorRig:
+        """The simulation's sensor rig: waits for the worker to have built it (the caller may work meanwhile)."""
+        if self._rig is None:
+            self._rig = self._expect("rig")
+        return self._rig
 
     def _get(self) -> tuple[str, Any]:
         while True:
@@ -116,6 +123,7 @@ class SimulationWorker:
     def frames(self) -> Iterator[Frame]:
         """The frames in order, until the simulation is done; then `end` holds the worker's report."""
         try:
+            self.rig  # noqa: B018 - the rig comes first on the queue
             while True:
                 kind, payload = self._get()
                 if kind == "end":

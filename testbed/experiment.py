@@ -1,7 +1,7 @@
 """One localization experiment: a frame source (a simulated scenario, a sensor log or a ROS 2 bag) in, a results
 folder out.
 
-`Experiment.run()` is the data flow, step by step: the prior map, the frame stream, the initial pose, the
+`Experiment.run()` is the data flow, step by step: the frame stream, the prior map, the initial pose, the
 localizer, the evaluation and the writers. `simimap run`, `replay`, `localize` and `sweep` and the benchmarks all
 run one.
 
@@ -86,11 +86,16 @@ class Experiment:
         return config_key(self.resolved_config())
 
     def run(self) -> ExperimentResult:
-        t0 = time.perf_counter()
         cfg = pipeline_config(self.source.night, self.pipeline_overrides)
-        prior = self._prior_map()
-        prior_wall_s = time.perf_counter() - t0
+        # opened first: a simulation worker builds its simulation on the other core while the prior is made
         stream = self.source.open(cfg.bev.modality)
+        t0 = time.perf_counter()
+        try:
+            prior = self._prior_map()
+        except BaseException:
+            stream.close()
+            raise
+        prior_wall_s = time.perf_counter() - t0
         described = self.source.describe()  # a recording's path, else the scenario's name: what errors name
         audit = FrameAudit(stream.rig, str(described.get("log") or described.get("bag") or self.source.scene))
         first, frames = _peek(audit.check(stream.frames))

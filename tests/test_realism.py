@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from sim.realism.calibration import Calibration, residual_transform  # noqa: E402
-from sim.realism.camera import CameraFormation  # noqa: E402
+from sim.realism.camera import CameraFormation, bayer_mosaic  # noqa: E402
 from sim.realism.config import CalibrationEffects, CameraEffects, ImuEffects, Profile, RealismConfig  # noqa: E402
 from sim.realism.imu import G_M_S2, ImuSystematics  # noqa: E402
 from sim.scenario import LidarConfig, ScenarioError, load_scenario, validate_scenario  # noqa: E402
@@ -417,15 +417,40 @@ def test_vignetting_darkens_towards_the_corners_by_exactly_its_falloff():
     assert all(a is b for a, b in zip(_formation().process(grey), grey, strict=True))
 
 
-def test_sensor_noise_is_shot_plus_read_noise():
+def _photosites(px: np.ndarray) -> np.ndarray:
+    """The RGGB photosites' own values of a demosaiced (H,W,3) image, borders (OpenCV's extrapolation) cut."""
+    return bayer_mosaic(px)[2:-2, 2:-2]
+
+
+def test_sensor_noise_is_shot_plus_read_noise_per_photosite():
     f = _formation(full_well_electrons=5000.0, read_noise_electrons=20.0)
     rgb, _ = f.process(_grey(0.1, 128))
-    x = rgb.pixels.astype(float)
+    x = _photosites(rgb.pixels).astype(float)
     e = 128 / 255 * 5000
     expect_std = np.sqrt(e + 20.0 ** 2) / 5000 * 255
     assert abs(x.mean() - 128) < 0.05 and x.std() == pytest.approx(np.sqrt(expect_std ** 2 + 1 / 12), rel=0.03)
-    r = _formation(read_noise_electrons=20.0).process(_grey(0.1, 128))[0].pixels.astype(float)
+    r = _photosites(_formation(read_noise_electrons=20.0).process(_grey(0.1, 128))[0].pixels).astype(float)
     assert r.std() == pytest.approx(np.sqrt((20.0 / 10000 * 255) ** 2 + 1 / 12), rel=0.05)
+
+
+def test_the_missing_colours_are_interpolated_from_neighbouring_photosites():
+    """Demosaicing: a red pixel's green is the mean of its 4 green neighbours (noise std halved), its blue the
+    mean of its 4 diagonal blue ones; on a flat grey the image stays grey on average."""
+    f = _formation(full_well_electrons=5000.0)
+    px = f.process(_grey(0.1, 128))[0].pixels.astype(float)[2:-2, 2:-2]
+    red_sites = px[0::2, 0::2]  # (rows and columns 2.. keep the RGGB phase)
+    native = red_sites[..., 0].std()
+    assert red_sites[..., 1].std() == pytest.approx(np.sqrt(native ** 2 / 4 + 1 / 12 * 3 / 4), rel=0.1)
+    assert red_sites[..., 2].std() == pytest.approx(np.sqrt(native ** 2 / 4 + 1 / 12 * 3 / 4), rel=0.1)
+    assert np.abs(px.reshape(-1, 3).mean(axis=0) - 128).max() < 0.05
+    # a colour edge fringes: beside a red | green boundary each side's colour is half interpolated from the other
+    img = np.zeros((200, 320, 3), np.uint8)
+    img[:, :160, 0] = 200
+    img[:, 160:, 1] = 200
+    edge = f.process([CameraImage(0.2, "rgb_front", img)])[0].pixels.astype(float)
+    assert edge[100, 159, 0] == pytest.approx(100, abs=6)  # a green photosite: red from 200 and 0
+    assert edge[100, 160, 1] == pytest.approx(150, abs=6)  # a red photosite: green from 0, 200, 200, 200
+    assert edge[100, 100, 0] == pytest.approx(200, abs=6) and edge[100, 220, 1] == pytest.approx(200, abs=6)
 
 
 def test_exposure_and_white_balance_drift_scale_whole_channels_from_frame_to_frame():

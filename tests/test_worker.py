@@ -53,5 +53,7 @@ def test_stopping_early_stops_the_worker(world):
 
 def test_an_error_in_the_worker_is_raised_here(world):
     broken = dataclasses.replace(world, route_xy_map_m=np.zeros((1, 2)))  # no route to follow
+    worker = SimulationWorker(_scenario(), broken, seed=5)  # returns at once: the worker builds meanwhile
     with pytest.raises(ValueError, match="route must be an"):
-        SimulationWorker(_scenario(), broken, seed=5)
+        worker.rig  # noqa: B018
+    assert not worker._proc.is_alive()

@@ -13,18 +13,39 @@ Per image, with x the rendered value / 255 (treated as linear in the light, the 
   `white_balance_drift_std_pct` (green is the reference), each camera with its own state.
 - shot noise (Poisson, as a Gaussian of variance = mean electrons) at `full_well_electrons` per full-scale
   pixel, plus read noise `read_noise_electrons`; rounded to uint8.
+
+The noise belongs to the photosites, and a single-sensor colour camera has one colour per photosite: an RGGB
+Bayer colour filter array (Bayer, US patent 3,971,065, 1976), from which the camera interpolates the two missing
+colours of every pixel (demosaicing). So with noise on, the image is formed as the sensor does: each photosite
+keeps its filter's colour of the render, gains and noise are applied there (one Gaussian draw per pixel, not per
+channel), the raw image is quantized to 16 bits and demosaiced bilinearly (OpenCV's COLOR_BayerRGGB2RGB; the
+photosites' own colours pass through unchanged), then scaled to uint8. The demosaiced noise is spatially
+correlated and weaker on the interpolated colours (averages of 2 or 4 photosites), and colour edges fringe, as in
+a real camera's images. Without noise (vignetting and drift alone) the channels are scaled as rendered.
 """
 
 from __future__ import annotations
 
 import dataclasses
 
+import cv2
 import numpy as np
 
 from sim.realism.config import CameraEffects
 from simimap.types import CameraImage, CameraModel, Modality
 
 DRIFT_TIME_CONSTANT_S = 2.0  # correlation time of the exposure / white-balance drift (no source: see README)
+RAW_FULL_SCALE = 65535  # the raw image's 16-bit full scale: 257 * 255, so a photosite's own value maps to uint8 exactly
+# the RGGB mosaic: (row offset, column offset, channel) of the four photosites of a 2x2 cell
+RGGB_SITES = ((0, 0, 0), (0, 1, 1), (1, 0, 1), (1, 1, 2))
+
+
+def bayer_mosaic(px: np.ndarray) -> np.ndarray:
+    """(H,W) float32: the rendered (H,W,3) image as the RGGB sensor's photosites see it (each its filter's channel)."""
+    raw = np.empty(px.shape[:2], np.float32)
+    for r, c, ch in RGGB_SITES:
+        raw[r::2, c::2] = px[r::2, c::2, ch]
+    return raw
 
 
 class CameraFormation:
@@ -86,14 +107,26 @@ class CameraFormation:
                 a = float(np.exp(-(im.t_s - last) / DRIFT_TIME_CONSTANT_S))
                 self._state[im.camera] = a * self._state[im.camera] + np.sqrt(1.0 - a * a) * rng.standard_normal(3)
             self._last_t[im.camera] = im.t_s
-            x = im.pixels.astype(np.float32) * np.float32(1.0 / 255.0)
-            x *= self.vignette(im.camera)[..., None]
-            x *= self.gains(im.camera).astype(np.float32)
+            gains = self.gains(im.camera).astype(np.float32)
             if self.full_well_e > 0 or self.read_e > 0:
-                e = np.clip(x, 0.0, None) * np.float32(self._scale_e)
-                var = (e if self.full_well_e > 0 else 0.0) + np.float32(self.read_e ** 2)
-                e += np.sqrt(var) * rng.standard_normal(e.shape, dtype=np.float32)
-                x = e * np.float32(1.0 / self._scale_e)
-            px = np.clip(np.rint(x * 255.0), 0, 255).astype(np.uint8)
+                px = self._sensor(im.pixels, self.vignette(im.camera), gains, rng)
+            else:
+                x = im.pixels.astype(np.float32) * np.float32(1.0 / 255.0)
+                x *= self.vignette(im.camera)[..., None]
+                x *= gains
+                px = np.clip(np.rint(x * 255.0), 0, 255).astype(np.uint8)
             out.append(dataclasses.replace(im, pixels=px))
         return tuple(out)
+
+    def _sensor(self, px: np.ndarray, vignette: np.ndarray, gains: np.ndarray, rng: np.random.Generator
+                ) -> np.ndarray:
+        """(H,W,3) uint8: the render (H,W,3) uint8 through the Bayer sensor (module docstring), in electrons."""
+        e = bayer_mosaic(px)
+        e *= vignette * np.float32(self._scale_e / 255.0)
+        for r, c, ch in RGGB_SITES:
+            e[r::2, c::2] *= gains[ch]
+        np.maximum(e, 0.0, out=e)
+        var = e + np.float32(self.read_e ** 2) if self.full_well_e > 0 else np.float32(self.read_e ** 2)
+        e += np.sqrt(var) * rng.standard_normal(e.shape, dtype=np.float32)
+        raw = np.clip(np.rint(e * np.float32(RAW_FULL_SCALE / self._scale_e)), 0, RAW_FULL_SCALE).astype(np.uint16)
+        return cv2.convertScaleAbs(cv2.cvtColor(raw, cv2.COLOR_BayerRGGB2RGB), alpha=255.0 / RAW_FULL_SCALE)
