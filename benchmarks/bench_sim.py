@@ -142,7 +142,7 @@ def bench_far(scene_name: str = "paper_10km") -> list[tuple[str, str]]:
     rows = [
         (
             f"{scene_name}: world + scene build (s), tiles, geoms",
-            f"{time.perf_counter() - t:.0f}, {len(scene.tile_geom_ids)}, {scene.model.ngeom}",
+            f"{time.perf_counter() - t:.0f}, {len(scene.tile_xy_map_m)}, {scene.model.ngeom}",
         )
     ]
     data = mujoco.MjData(scene.model)

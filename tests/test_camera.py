@@ -70,11 +70,12 @@ def test_projection_lands_on_rendered_marker(day_scene, camera):
     # the marker: re-use one object geom (moved, shrunk, painted white)
     j = 0
     gid = scene.obj_geom_ids[j]
-    # (MuJoCo does not recompute world-body geom poses: the marker is placed through data.geom_xpos)
+    # (placed in the model and in data.geom_xpos: a render that streams tiles in recomputes the kinematics)
     old = (
         m.geom_type[gid],
         m.geom_size[gid].copy(),
         data.geom_xpos[gid].copy(),
+        m.geom_pos[gid].copy(),
         scene.obj_xy_map_m[j].copy(),
     )
     m.geom_type[gid] = mujoco.mjtGeom.mjGEOM_SPHERE
@@ -86,11 +87,11 @@ def test_projection_lands_on_rendered_marker(day_scene, camera):
             # a point in the camera's view, 6-10 m ahead and above the ground, in OpenCV camera coordinates
             p_cam = np.array([rng.uniform(-3, 3), rng.uniform(-2.5, -1.8), rng.uniform(6, 10)])
             p_map = T_map_cam[:3, :3] @ p_cam + T_map_cam[:3, 3]
-            data.geom_xpos[gid] = p_map
+            data.geom_xpos[gid] = m.geom_pos[gid] = p_map
             scene.obj_xy_map_m[j] = p_map[:2]
             scene._obj_tree = cKDTree(scene.obj_xy_map_m)
             with_marker = rig.render_one(data, camera, synced=True).astype(np.float32)
-            data.geom_xpos[gid] = p_map + [0, 0, -50.0]  # hide it underground
+            data.geom_xpos[gid] = m.geom_pos[gid] = p_map + [0, 0, -50.0]  # hide it underground
             without = rig.render_one(data, camera, synced=True).astype(np.float32)
             diff = np.abs(with_marker - without).sum(axis=2)
             mask = diff > 30
@@ -102,7 +103,7 @@ def test_projection_lands_on_rendered_marker(day_scene, camera):
             uv_proj = uvw[:2] / uvw[2]
             assert np.linalg.norm(uv_drawn - uv_proj) < 1.5, (uv_drawn, uv_proj)
     finally:
-        m.geom_type[gid], m.geom_size[gid], data.geom_xpos[gid], scene.obj_xy_map_m[j] = old
+        m.geom_type[gid], m.geom_size[gid], data.geom_xpos[gid], m.geom_pos[gid], scene.obj_xy_map_m[j] = old
         scene._obj_tree = cKDTree(scene.obj_xy_map_m)
         rig.close()
 

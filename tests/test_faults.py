@@ -33,7 +33,11 @@ SCENE_CFG = SceneConfig(corridor_m=50.0, render_radius_m=40.0)
 # every new field effect, under ideal they must not): a scenario without faults must still give exactly these.
 # Recomputed on 318eab9 in session 8 with the libraries of constraints.txt (the value for session 7's libraries
 # was fb605e58...)
-CLEAN_FRAMES_SHA256 = "68e7ab99c2c0a4867475c9b7c103272aac7f33550df14c4052aa4cf85fb94e06"
+# Since the render tiles are streamed into mesh slots the pixels differ from 318eab9's by float32 rounding (see
+# tests/test_realism.py), so the digest without pixels (recomputed on 318eab9 with pixels=False) is the anchor to
+# the code before sim.faults, and the pixels' digest is pinned from the slot commit on.
+CLEAN_FRAMES_NO_PIXELS_SHA256 = "57d04e46c7e4be7d5b0fad0b7d6b4918c4b8b30563ef78c58afc66ca93a0a49c"
+CLEAN_FRAMES_SHA256 = "9d9496183588f0f92587af10bc5dabb8e5c399441ac480783bed36c2647e9073"
 
 
 def _scenario(cameras: bool = True, **overrides):
@@ -47,7 +51,7 @@ def world():
     return make_world(length_m=60.0, relief_m=2.0, scenario=_scenario())
 
 
-def frames_sha(frames: list[Frame]) -> str:
+def frames_sha(frames: list[Frame], pixels: bool = True) -> str:
     h = hashlib.sha256()
     for f in frames:
         h.update(np.float64(f.t_s).tobytes())
@@ -58,7 +62,8 @@ def frames_sha(frames: list[Frame]) -> str:
         for im in f.images:
             h.update(im.camera.encode())
             h.update(np.float64(im.t_s).tobytes())
-            h.update(im.pixels.tobytes())
+            if pixels:
+                h.update(im.pixels.tobytes())
         for a in (f.imu.t_s, f.imu.gyro_rad_s, f.imu.accel_m_s2):
             h.update(np.ascontiguousarray(a).tobytes())
         if f.gnss is not None:
@@ -74,7 +79,9 @@ def _run(scenario, world, n: int) -> list[Frame]:
 
 def test_no_faults_gives_the_frames_of_before():
     sc = _scenario(**{"realism.profile": "ideal"})
-    assert frames_sha(_run(sc, make_world(length_m=60.0, relief_m=2.0, scenario=sc), 5)) == CLEAN_FRAMES_SHA256
+    frames = _run(sc, make_world(length_m=60.0, relief_m=2.0, scenario=sc), 5)
+    assert frames_sha(frames, pixels=False) == CLEAN_FRAMES_NO_PIXELS_SHA256
+    assert frames_sha(frames) == CLEAN_FRAMES_SHA256
 
 
 # one faulted drive holding every frame-content kind, in windows that leave clean frames between them

@@ -23,7 +23,13 @@ from simimap.types import CameraImage, CameraModel, ImuSamples, Modality  # noqa
 # `Simulation(load_scenario("smoke"))`, OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1; twice, the same digest. Recomputed
 # the same way on 780f88c in session 8 with the libraries of constraints.txt (mujoco 4.2.0, numba 0.68.1, numpy
 # 2.4.6): the digest of session 4's libraries (bbcddaa6...) is not theirs; the ideal profile gives this one.
-SMOKE_50_FRAMES_SHA256 = "c5391f68fec1eb65ceee6df74ab275b2ae852e323cbf1caa887fdd2965a40d79"
+# The camera pixels are hashed apart since the render tiles are streamed into mesh slots (issue 15): a tile's
+# vertices are stored in the slot mesh's frame, not in its own, and their float32 rounding moves 0.05 % of a
+# smoke image's pixels by more than 2 grey levels (mean 0.003; measured against the commit before it). So the
+# digest without pixels is 780f88c's (recomputed there with `pixels=False`: the same sensors, clocks and truth),
+# and the pixels' digest is pinned from the slot commit on (computed there, as above).
+SMOKE_50_FRAMES_NO_PIXELS_SHA256 = "fcbf4147f1804b7dbf898ad0383515c37f5fa59aec314f52c964a9324b814381"
+SMOKE_50_FRAMES_SHA256 = "bbc4148bda77cde45ceff30cae7b6e6919ced2ec6941146c17e8d859fd040b26"
 
 
 def _feed(h, a) -> None:
@@ -32,11 +38,11 @@ def _feed(h, a) -> None:
     h.update(a.tobytes())
 
 
-def frames_digest(sim, n_frames: int) -> str:
+def frames_digest(sim, n_frames: int, pixels: bool = True) -> str:
     """SHA-256 over the rig and n frames, in this order: rig (T_base_lidar, T_base_imu, then per camera: name, K,
     T_base_cam); per frame: [index, t_s]; scan t_s, points, t_point_s, ring; per image: camera name, t_s,
     pixels; IMU t_s, gyro, accel; GNSS [t_s, lat, lon, alt, yaw, std] or b"no-gnss"; truth t_s, T_map_base,
-    v_map. Each array is hashed with its dtype and shape."""
+    v_map. Each array is hashed with its dtype and shape; pixels=False leaves the images' pixels out."""
     h = hashlib.sha256()
     rig = sim.rig
     _feed(h, rig.lidar.T_base_lidar)
@@ -56,7 +62,8 @@ def frames_digest(sim, n_frames: int) -> str:
         for im in f.images:
             h.update(im.camera.encode())
             _feed(h, np.array([im.t_s]))
-            _feed(h, im.pixels)
+            if pixels:
+                _feed(h, im.pixels)
         _feed(h, f.imu.t_s)
         _feed(h, f.imu.gyro_rad_s)
         _feed(h, f.imu.accel_m_s2)
@@ -104,8 +111,9 @@ def _frames(sc, world, n: int, command=None):
 def test_ideal_profile_reproduces_the_testbed_before_realism():
     from sim.simulation import Simulation
 
-    sim = Simulation(load_scenario("smoke").with_overrides(**{"realism.profile": "ideal"}))
-    assert frames_digest(sim, 50) == SMOKE_50_FRAMES_SHA256
+    ideal = load_scenario("smoke").with_overrides(**{"realism.profile": "ideal"})
+    assert frames_digest(Simulation(ideal), 50, pixels=False) == SMOKE_50_FRAMES_NO_PIXELS_SHA256
+    assert frames_digest(Simulation(ideal), 50) == SMOKE_50_FRAMES_SHA256
 
 
 # ---- schema ----------------------------------------------------------------------------------------------------

@@ -79,10 +79,10 @@ def test_hfield_recenter_keeps_heights(world, scene):
 
 def test_objects_and_tiles_present(world, scene):
     m = scene.model
-    assert len(scene.tile_geom_ids) > 10
-    assert np.all(m.geom_contype[scene.tile_geom_ids] == 0) and np.all(
-        m.geom_conaffinity[scene.tile_geom_ids] == 0
-    )
+    assert len(scene.tile_xy_map_m) > 10 and scene.slot_geom_ids.shape == (scene.cfg.texture_slots, 2)
+    slot_geoms = scene.slot_geom_ids.ravel()
+    assert np.all(m.geom_contype[slot_geoms] == 0) and np.all(m.geom_conaffinity[slot_geoms] == 0)
+    assert m.nmesh == 2 * scene.cfg.texture_slots  # a mesh per slot and level of detail, not per tile
     # every tree has a trunk and a crown geom; trunks collide, crowns do not
     trunks = [
         i
@@ -113,35 +113,26 @@ def test_objects_and_tiles_present(world, scene):
 def test_culling_limits_drawn_geoms(world, scene):
     """Only geoms near the camera and in its view cone are put in the visible group."""
     p = np.array([*world.route_xy_map_m[0], 5.0])
-    n_fwd = scene.prepare_render(p, np.array([1.0, 0.0, -0.2]), np.deg2rad(100), Modality.RGB)
+    data = mujoco.MjData(scene.model)
+    n_fwd = scene.prepare_render(data, p, np.array([1.0, 0.0, -0.2]), np.deg2rad(100), Modality.RGB)
     vis = scene.model.geom_group == C.GROUP_VISIBLE
     assert n_fwd == vis.sum() > 0
-    assert vis.sum() < len(scene.tile_geom_ids) + len(scene.obj_geom_ids)
-    shown = np.isin(scene.tile_geom_ids, np.flatnonzero(vis)) | np.isin(
-        scene.tile_far_geom_ids, np.flatnonzero(vis)
-    )
-    xy = scene.tile_xy_map_m[shown]
+    assert vis.sum() < len(scene.tile_xy_map_m) + len(scene.obj_geom_ids)
+    loaded = np.flatnonzero(scene.tile_slot >= 0)
+    near_vis, far_vis = vis[scene.slot_geom_ids[scene.tile_slot[loaded]]].T  # per loaded tile
+    assert vis[scene.slot_geom_ids.ravel()].sum() == near_vis.sum() + far_vis.sum()  # only loaded tiles drawn
+    xy = scene.tile_xy_map_m[loaded[near_vis | far_vis]]
     # near tiles use the fine mesh, far ones the coarse one, never both
-    both = np.isin(scene.tile_geom_ids, np.flatnonzero(vis)) & np.isin(
-        scene.tile_far_geom_ids, np.flatnonzero(vis)
-    )
-    assert not both.any()
-    d_fine = np.hypot(*(scene.tile_xy_map_m[np.isin(scene.tile_geom_ids, np.flatnonzero(vis))] - p[:2]).T)
+    assert not (near_vis & far_vis).any()
+    d_fine = np.hypot(*(scene.tile_xy_map_m[loaded[near_vis]] - p[:2]).T)
     assert np.all(d_fine <= scene.cfg.lod_distance_m)
     assert np.all(np.hypot(*(xy - p[:2]).T) < scene.cfg.render_radius_m + scene.tile_radius_m)
     assert np.all(xy[:, 0] - p[0] > -(scene.tile_radius_m + 3.0))  # nothing behind a camera looking east
-    scene.prepare_render(p, np.array([0.0, 0.0, -1.0]), np.deg2rad(100), Modality.IR)
-    shown = np.flatnonzero(
-        (scene.model.geom_group[scene.tile_geom_ids] == C.GROUP_VISIBLE)
-        | (scene.model.geom_group[scene.tile_far_geom_ids] == C.GROUP_VISIBLE)
-    )
-    assert len(shown) and np.all(scene.tile_slot[shown] >= 0)
-    np.testing.assert_array_equal(
-        scene.model.geom_matid[scene.tile_geom_ids[shown]], scene.slot_mat_ir[scene.tile_slot[shown]]
-    )
-    np.testing.assert_array_equal(
-        scene.model.geom_matid[scene.tile_far_geom_ids[shown]], scene.slot_mat_ir[scene.tile_slot[shown]]
-    )
+    scene.prepare_render(data, p, np.array([0.0, 0.0, -1.0]), np.deg2rad(100), Modality.IR)
+    slots = np.flatnonzero((scene.model.geom_group[scene.slot_geom_ids] == C.GROUP_VISIBLE).any(axis=1))
+    assert len(slots) and np.all(scene.slot_tile[slots] >= 0)
+    for lod in (0, 1):
+        np.testing.assert_array_equal(scene.model.geom_matid[scene.slot_geom_ids[slots, lod]], scene.slot_mat_ir[slots])
 
 
 def test_texture_streaming_follows_the_vehicle(world):
@@ -152,7 +143,7 @@ def test_texture_streaming_follows_the_vehicle(world):
     m = scene.model
     for xy in (world.route_xy_map_m[0], world.route_xy_map_m[-1], world.route_xy_map_m[50]):
         before = scene.slot_version.copy()
-        scene.stream_textures(xy)
+        scene.stream_tiles(xy)
         d = np.hypot(*(scene.tile_xy_map_m - xy).T)
         near = np.flatnonzero(d <= scene.stream_radius_m)
         assert np.all(scene.tile_slot[near] >= 0)
@@ -163,9 +154,61 @@ def test_texture_streaming_follows_the_vehicle(world):
             k = scene.tile_slot[t]
             adr, n = m.tex_adr[scene.slot_tex_rgb[k]], scene.tile_tex_rgb[t].size
             np.testing.assert_array_equal(m.tex_data[adr : adr + n], scene.tile_tex_rgb[t].ravel())
+            np.testing.assert_allclose(_drawn_vertices(m, scene.slot_geom_ids[k, 0], scene.slot_mesh_ids[k, 0]),
+                                       _own_mesh(world, scene, t, scene.cfg.tile_vertex_m)[0], atol=1e-4)
     with pytest.raises(ValueError, match="texture slots"):
         small = build_scene(world, Season.SUMMER, TimeOfDay.DAY, SceneConfig(texture_slots=4))
-        small.stream_textures(world.route_xy_map_m[0])
+        small.stream_tiles(world.route_xy_map_m[0])
+
+
+def _drawn_vertices(m: mujoco.MjModel, geom: int, mesh: int) -> np.ndarray:
+    """(V,3) map m: a compiled mesh geom's vertices where they are drawn (the geom's pose applied)."""
+    R = np.zeros(9)
+    mujoco.mju_quat2Mat(R, m.geom_quat[geom])
+    adr, n = m.mesh_vertadr[mesh], m.mesh_vertnum[mesh]
+    return m.geom_pos[geom] + m.mesh_vert[adr : adr + n].astype(np.float64) @ R.reshape(3, 3).T
+
+
+def _own_mesh(world, scene, tile: int, step: float):
+    from sim.world.tile_mesh import tile_mesh
+
+    return tile_mesh(*scene.tile_sw_m[tile], scene.cfg.tile_size_m, step, world, canopy=scene.canopy)
+
+
+def test_a_streamed_tile_is_drawn_as_mujoco_compiles_it(world, scene):
+    """A tile put into a slot has the vertices and normals MuJoCo's compiler gives the same tile as a mesh of its
+    own, at both levels of detail (the normals area-weighted; not compared on the skirt, whose two-sided faces
+    cancel them, so that MuJoCo's normal there is its rounding: +z or sideways, under the neighbouring tiles)."""
+    from sim.world.tile_mesh import tile_origin
+
+    scene.stream_tiles(world.route_xy_map_m[len(world.route_xy_map_m) // 2], force=True)
+    m = scene.model
+    tile = int(np.flatnonzero(scene.tile_slot >= 0)[-1])
+    k = scene.tile_slot[tile]
+    origin = tile_origin(scene.tile_xy_map_m[tile], _own_mesh(world, scene, tile, scene.cfg.tile_vertex_m)[0])
+    for lod, step in enumerate((scene.cfg.tile_vertex_m, scene.cfg.tile_far_vertex_m)):
+        verts, faces, uv = _own_mesh(world, scene, tile, step)
+        spec = mujoco.MjSpec()
+        mesh = spec.add_mesh(name="own")
+        mesh.uservert = (verts - origin).ravel().astype(np.float32)
+        mesh.userface = faces.ravel().astype(np.int32)
+        mesh.usertexcoord = uv.ravel().astype(np.float32)
+        mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
+        spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="own", pos=origin, contype=0,
+                                conaffinity=0, mass=0.0)
+        own = spec.compile()
+        geom, mid = scene.slot_geom_ids[k, lod], scene.slot_mesh_ids[k, lod]
+        np.testing.assert_allclose(_drawn_vertices(m, geom, mid), _drawn_vertices(own, 0, 0), atol=1e-4)
+
+        def world_normals(model, g, me):
+            R = np.zeros(9)
+            mujoco.mju_quat2Mat(R, model.geom_quat[g])
+            adr, n = model.mesh_normaladr[me], model.mesh_normalnum[me]
+            return model.mesh_normal[adr : adr + n] @ R.reshape(3, 3).T
+
+        surface = (int(round(scene.cfg.tile_size_m / step)) + 1) ** 2  # the grid's vertices; the skirt's follow
+        np.testing.assert_allclose(world_normals(m, geom, mid)[:surface], world_normals(own, 0, 0)[:surface],
+                                   atol=1e-5)
 
 
 def test_top_down_texture_orientation(world):
@@ -183,7 +226,7 @@ def test_top_down_texture_orientation(world):
     z = float(world.height_at(center))
     height = 30.0
     scene.prepare_render(
-        np.array([center[0], center[1], z + height]), np.array([0.0, 0.0, -1.0]), 1.0, Modality.IR
+        data, np.array([center[0], center[1], z + height]), np.array([0.0, 0.0, -1.0]), 1.0, Modality.IR
     )
     size = 160
     cam = mujoco.MjvCamera()
@@ -253,8 +296,8 @@ def test_render_terrain_shows_the_ground_vegetation_top_when_the_lidar_sees_the_
     """With sensors.lidar.ground_vegetation on, the cameras' ground surface is the layer's top (soil height +
     layer height at every vertex), so a LiDAR return from the grass and the camera pixel that colours it look at
     the same surface; the trail (no layer) keeps the soil height."""
-    from sim.world.build_tiles import tile_mesh as _tile_mesh
     from sim.world.ground_cover import GroundVegetation
+    from sim.world.tile_mesh import tile_mesh as _tile_mesh
 
     veg = GroundVegetation.of_world(world)
     x0, y0 = world.route_xy_map_m[40] - 10.0

@@ -129,10 +129,10 @@ class CameraRig:
         pos = data.cam_xpos[cid]
         fwd = -data.cam_xmat[cid].reshape(3, 3)[:, 2]  # MuJoCo cameras look along -z
         scene = self.scene
-        scene.prepare_render(pos, fwd, self._hfov, cm.modality, self._rad_per_px)
+        scene.prepare_render(data, pos, fwd, self._hfov, cm.modality, self._rad_per_px)
         v = self._view(cm.modality)
         slot_tex = scene.slot_tex_ir if cm.modality is Modality.IR else scene.slot_tex_rgb
-        v.upload_changed(slot_tex, scene.slot_version)
+        v.upload_changed(slot_tex, scene.slot_mesh_ids, scene.slot_version)
         scn = v.update(data, cid, self.option)
         scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
         scn.flags[mujoco.mjtRndFlag.mjRND_FOG] = 1
@@ -213,13 +213,16 @@ class _GlView:
         self.rgb = np.zeros((height, width, 3), np.uint8)
         self.uploaded = slot_version.copy()  # the context uploaded every texture as it is now
 
-    def upload_changed(self, slot_tex: np.ndarray, slot_version: np.ndarray) -> int:
-        """Re-upload the slot textures whose data changed since this context last uploaded them."""
+    def upload_changed(self, slot_tex: np.ndarray, slot_meshes: np.ndarray, slot_version: np.ndarray) -> int:
+        """Re-upload the slots (texture (K,), meshes (K,2)) whose data changed since this context last uploaded
+        them."""
         changed = np.flatnonzero(slot_version != self.uploaded)
         if len(changed):
             self.gl.make_current()
             for k in changed:
                 mujoco.mjr_uploadTexture(self.model, self.con, int(slot_tex[k]))
+                for mesh_id in slot_meshes[k]:
+                    mujoco.mjr_uploadMesh(self.model, self.con, int(mesh_id))
             self.uploaded[changed] = slot_version[changed]
         return len(changed)
 

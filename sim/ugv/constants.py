@@ -63,7 +63,7 @@ SUN_LIGHT = "sun"
 TERRAIN_HFIELD = "terrain"  # the physics height field asset
 TERRAIN_BODY = "terrain_body"  # mocap body carrying the (re-centred) physics height field
 TERRAIN_GEOM = "terrain"
-TILE_PREFIX = "tile_"  # render-only textured terrain tiles: tile_<i>
+TILE_PREFIX = "tile_"  # render-only terrain mesh slots, each holding one streamed tile: tile_<k>, tile_<k>_far
 OBJECT_PREFIX = "obj_"  # trees, bushes, rocks: obj_<k>_trunk, obj_<k>_crown
 
 # Geom groups (mjvOption.geomgroup): what each render shows.

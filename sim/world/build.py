@@ -39,7 +39,14 @@ from sim.scenario import Season, SensorsConfig, TimeOfDay
 from sim.ugv import constants as C
 from sim.ugv.mounts import R_MJCAM_CV, camera_intrinsics, camera_pose_base, lidar_pose_base
 from sim.world.build_objects import OBJ_MAT_IR, OBJ_MAT_RGB, ObjectGeoms, add_objects
-from sim.world.build_tiles import add_texture_slots, add_tiles, slot_names, texture_px, tile_corners, tile_textures
+from sim.world.build_tiles import (
+    add_texture_slots,
+    add_tile_slots,
+    slot_names,
+    texture_px,
+    tile_corners,
+    tile_textures,
+)
 from sim.world.ground_cover import GroundVegetation
 from sim.world.model import World
 from sim.world.scene import Scene, SceneConfig
@@ -90,9 +97,9 @@ def build_scene(
     if len(sw) and world.scenario.ground_vegetation:
         canopy = vegetation if vegetation is not None else GroundVegetation.of_world(world)
     tile_tex_rgb, tile_tex_ir = tile_textures(world, sw, cfg, season, time_of_day, bake, canopy)
-    n_slots = int(cfg.texture_slots) if cfg.render_terrain else 0
+    n_slots = int(cfg.texture_slots) if len(sw) else 0  # no tiles (render_terrain off): no slots
     add_texture_slots(spec, n_slots, texture_px(cfg)[1])
-    add_tiles(spec, world, sw, centers, cfg, canopy)
+    add_tile_slots(spec, world, sw, centers, cfg, canopy, n_slots)
     objects = add_objects(spec, pspec, world, cfg, season, time_of_day)
 
     model = spec.compile()
@@ -115,7 +122,8 @@ def build_scene(
         season=season,
         time_of_day=time_of_day,
         cfg=cfg,
-        **_tile_fields(model, centers, cfg, tile_tex_rgb, tile_tex_ir, n_slots),
+        **_tile_fields(model, sw, centers, cfg, tile_tex_rgb, tile_tex_ir, n_slots),
+        canopy=canopy,
         **_object_fields(model, objects),
         hfield_id=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_HFIELD, C.TERRAIN_HFIELD),
         hfield_mocap_id=int(model.body_mocapid[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, C.TERRAIN_BODY)]),
@@ -126,7 +134,7 @@ def build_scene(
         sky_top_rgb=tuple(sky[0]),
         sky_horizon_rgb=tuple(sky[1]),
     )
-    scene._tile_tree = cKDTree(scene.tile_xy_map_m) if len(scene.tile_geom_ids) else None
+    scene._tile_tree = cKDTree(scene.tile_xy_map_m) if len(scene.slot_tile) else None
     scene._obj_tree = cKDTree(scene.obj_xy_map_m) if len(scene.obj_geom_ids) else None
     return scene
 
@@ -259,13 +267,15 @@ def _add_terrain_window(spec: mujoco.MjSpec, world: World, cfg: SceneConfig) -> 
 
 def _tile_fields(
     model: mujoco.MjModel,
+    sw: np.ndarray,
     centers: np.ndarray,
     cfg: SceneConfig,
     tile_tex_rgb: np.ndarray,
     tile_tex_ir: np.ndarray,
     n_slots: int,
 ) -> dict:
-    """The Scene's tile and texture-slot fields: compiled ids of the tiles (T of them) and the n_slots slots."""
+    """The Scene's tile and slot fields: the T tiles (corners, centres, textures) and the compiled ids of the
+    n_slots slots (textures, materials, near/far meshes and geoms)."""
     n_tiles = len(centers)
 
     def gid(name: str) -> int:
@@ -274,13 +284,15 @@ def _tile_fields(
     def mid(name: str) -> int:
         return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, name)
 
+    def meid(name: str) -> int:
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MESH, name)
+
     def tid(name: str) -> int:
         return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_TEXTURE, name)
 
     names = slot_names(n_slots)
     return dict(
-        tile_geom_ids=np.array([gid(f"{C.TILE_PREFIX}{i}") for i in range(n_tiles)], dtype=np.intp),
-        tile_far_geom_ids=np.array([gid(f"{C.TILE_PREFIX}{i}_far") for i in range(n_tiles)], dtype=np.intp),
+        tile_sw_m=sw.astype(np.float64),
         tile_xy_map_m=centers.astype(np.float64),
         tile_radius_m=cfg.tile_size_m / np.sqrt(2),
         tile_tex_rgb=tile_tex_rgb,
@@ -289,6 +301,10 @@ def _tile_fields(
         slot_tex_ir=np.array([tid(b) for _, b in names], np.intp),
         slot_mat_rgb=np.array([mid(a) for a, _ in names], np.intp),
         slot_mat_ir=np.array([mid(b) for _, b in names], np.intp),
+        slot_geom_ids=np.array([[gid(f"{C.TILE_PREFIX}{k}{lod}") for lod in ("", "_far")] for k in range(n_slots)],
+                               np.intp).reshape(n_slots, 2),
+        slot_mesh_ids=np.array([[meid(f"{C.TILE_PREFIX}{k}{lod}") for lod in ("", "_far")] for k in range(n_slots)],
+                               np.intp).reshape(n_slots, 2),
         tile_slot=np.full(n_tiles, -1, np.intp),
         slot_tile=np.full(n_slots, -1, np.intp),
         slot_version=np.zeros(n_slots, np.int64),

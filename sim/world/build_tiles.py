@@ -4,9 +4,10 @@ Square mesh tiles (`tile_size_m`, vertices every `tile_vertex_m`, a coarse copy 
 heights from `World.height_at`, plus the ground-vegetation layer's height where `sensors.lidar.ground_vegetation`
 is on, so the cameras see the grass top the LiDAR returns from: sim.world.ground_cover) over a corridor around
 the route; contype = conaffinity = 0. Their ground textures (`sim.world.appearance.render_ground` at the drive
-season and time of day, RGB and thermal IR) are rendered once here into a CPU-side cache that the Scene
-streams into a fixed pool of slot textures (sim.world.scene). Outside the corridor nothing is drawn; fog hides
-the edge of the drawn disc.
+season and time of day, RGB and thermal IR) are rendered once here into a CPU-side cache; the model holds a fixed
+pool of slots (a texture per modality, a near and a far mesh: sim.world.tile_mesh) that the Scene streams the
+tiles near the vehicle into (sim.world.scene). Outside the corridor nothing is drawn; fog hides the edge of the
+drawn disc.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from sim.ugv import constants as C
 from sim.world.ground_cover import GroundVegetation
 from sim.world.model import World
 from sim.world.scene import SceneConfig
+from sim.world.tile_mesh import tile_mesh, tile_origin
 from simimap.geo import MapCanvas
 from simimap.types import Modality
 
@@ -65,7 +67,7 @@ def tile_textures(
     north, each the tile plus TEXTURE_MARGIN_PX texels on every side. render_ground is called on blocks of
     `texture_block_m` (one call per block, then cut into tiles), not per tile. shadows: the drive's sun and
     shadows baked into the RGB textures (sim.realism.shadows) on the surface the tiles show (canopy: the
-    ground-vegetation layer they are raised by, as add_tiles); None: the albedo as rendered."""
+    ground-vegetation layer they are raised by, as their meshes); None: the albedo as rendered."""
     from sim.world.appearance import render_ground  # noqa: PLC0415 (heavy, built by issue 2)
 
     S = cfg.tile_size_m
@@ -123,30 +125,33 @@ def add_texture_slots(spec: mujoco.MjSpec, n_slots: int, tex_px: int) -> None:
             mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = name
 
 
-def add_tiles(
+def add_tile_slots(
     spec: mujoco.MjSpec,
     world: World,
     sw: np.ndarray,
     centers: np.ndarray,
     cfg: SceneConfig,
     canopy: GroundVegetation | None,
+    n_slots: int,
 ) -> None:
-    """Two hidden mesh geoms per tile (near and far level of detail: `tile_<i>`, `tile_<i>_far`), vertices
-    relative to the tile centre for float32 precision, the geom carrying the offset."""
+    """The pool of mesh slots the Scene streams tiles into (sim.world.tile_mesh): per slot, two hidden mesh geoms,
+    near and far level of detail (`tile_<k>`, `tile_<k>_far`), compiled from the first tile as the template (its
+    grid, faces and texture coordinates are every tile's), vertices relative to the tile's reference point (its
+    centre at its mean height) for float32 precision, the geom carrying the offset. No slots without tiles."""
+    if len(sw) == 0:
+        return
     S = cfg.tile_size_m
     _, tex_px = texture_px(cfg)
-    for i, corner in enumerate(sw):
-        c3 = None
-        for suffix, step in (("", cfg.tile_vertex_m), ("_far", cfg.tile_far_vertex_m)):
-            verts, faces, uv = tile_mesh(
-                float(corner[0]), float(corner[1]), S, step, world, tex_margin=TEXTURE_MARGIN_PX / tex_px,
-                canopy=canopy,
-            )
-            name = f"{C.TILE_PREFIX}{i}{suffix}"
+    template = {}
+    for suffix, step in (("", cfg.tile_vertex_m), ("_far", cfg.tile_far_vertex_m)):
+        template[suffix] = tile_mesh(float(sw[0, 0]), float(sw[0, 1]), S, step, world,
+                                     tex_margin=TEXTURE_MARGIN_PX / tex_px, canopy=canopy)
+    origin = tile_origin(centers[0], template[""][0])
+    for k in range(n_slots):
+        for suffix, (verts, faces, uv) in template.items():
+            name = f"{C.TILE_PREFIX}{k}{suffix}"
             mesh = spec.add_mesh(name=name)
-            if c3 is None:
-                c3 = np.array([centers[i, 0], centers[i, 1], float(verts[:, 2].mean())])
-            mesh.uservert = (verts - c3).ravel().astype(np.float32)
+            mesh.uservert = (verts - origin).ravel().astype(np.float32)
             mesh.userface = faces.ravel().astype(np.int32)
             mesh.usertexcoord = uv.ravel().astype(np.float32)
             mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
@@ -154,62 +159,13 @@ def add_tiles(
                 name=name,
                 type=mujoco.mjtGeom.mjGEOM_MESH,
                 meshname=name,
-                material="slot_0_rgb",
-                pos=c3,
+                material=f"slot_{k}_rgb",
+                pos=origin,
                 contype=0,
                 conaffinity=0,
                 group=C.GROUP_HIDDEN,
                 mass=0.0,
             )
-
-
-def tile_mesh(
-    x0: float,
-    y0: float,
-    size: float,
-    step: float,
-    world: World,
-    skirt_m: float = 0.3,
-    tex_margin: float = 0.0,
-    canopy: GroundVegetation | None = None,
-) -> tuple[np.ndarray, ...]:
-    """Vertices (V,3), faces (F,3) and texcoords (V,2) of one terrain tile whose south-west corner is x0, y0.
-
-    Texture coordinates: u east, v = 0 at the north edge of the tile's texture (a north-up texture buffer's
-    row 0 is v = 0). The texture covers the tile plus `tex_margin` (a fraction of the texture's side) on every
-    side, so that GL's wrap-around filtering at the texture's edges (MuJoCo textures repeat) never reaches the
-    drawn tile: without it, mip-mapped tile borders show as seams.
-    A skirt (the border copied `skirt_m` down, with its own vertices so the surface normals are untouched)
-    hides the hairline cracks where a fine tile meets a coarse one (T-junctions between levels of detail).
-    canopy: the ground-vegetation layer whose top the cameras see (the surface is raised by its height).
-    """
-    n = int(round(size / step)) + 1
-    s = np.linspace(0.0, size, n)
-    X, Y = np.meshgrid(x0 + s, y0 + s)
-    XY = np.stack([X, Y], axis=-1)
-    Z = world.height_at(XY)
-    if canopy is not None:
-        Z = Z + canopy.at(XY.reshape(-1, 2))[0].reshape(Z.shape)
-    verts = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1)
-    scale = 1.0 - 2.0 * tex_margin
-    uv = tex_margin + scale * np.stack([(X.ravel() - x0) / size, (y0 + size - Y.ravel()) / size], axis=1)
-    i = np.arange(n - 1)
-    r, c = np.meshgrid(i, i, indexing="ij")
-    a = (r * n + c).ravel()
-    faces = np.concatenate([np.stack([a, a + 1, a + n + 1], 1), np.stack([a, a + n + 1, a + n], 1)])
-    if skirt_m > 0:
-        k = np.arange(n - 1)
-        ring = np.concatenate([k, (n - 1) + k * n, (n * n - 1) - k, (n - 1 - k) * n])  # closed loop
-        v0 = len(verts)
-        top, bot = verts[ring], verts[ring] - [0.0, 0.0, skirt_m]
-        verts = np.concatenate([verts, top, bot])
-        uv = np.concatenate([uv, uv[ring], uv[ring]])
-        m = len(ring)
-        t0, t1 = v0 + np.arange(m), v0 + (np.arange(m) + 1) % m
-        b0, b1 = t0 + m, t1 + m
-        quads = [np.stack([t0, b0, b1], 1), np.stack([t0, b1, t1], 1)]
-        faces = np.concatenate([faces, *quads, *(q[:, ::-1] for q in quads)])  # both sides
-    return verts, faces, uv
 
 
 def _add_texture(spec: mujoco.MjSpec, name: str, rgb: np.ndarray) -> None:

@@ -3,18 +3,20 @@
 A `Scene` is what `sim.world.build.build_scene` makes: the compiled render and physics models plus the index
 arrays the runtime needs. Built once, it changes only its own models while the vehicle drives:
 
-- **Texture streaming** (`Scene.stream_textures`): MuJoCo's GL context holds at most 1000 textures and
-  materials, so the render model has a fixed pool of `texture_slots` slot textures/materials per modality; the
-  textures of the tiles near the vehicle (from the CPU-side cache rendered at build time) are copied into free
-  slots (`model.tex_data`), bumping `slot_version` so that each renderer re-uploads the changed slots
-  (sim.sensors.camera).
+- **Tile streaming** (`Scene.stream_tiles`): MuJoCo's GL context holds at most 1000 textures and materials,
+  and a mesh per tile would hold every tile of the route in the model (paper_10km: 9,400 meshes, 1.4 GB, and
+  4 GB while compiling), so the render model has a fixed pool of `texture_slots` slots, each a texture and
+  material per modality and a near and a far mesh geom (sim.world.tile_mesh). The tiles near the vehicle are
+  put into free slots: their textures copied from the CPU-side cache rendered at build time
+  (`model.tex_data`), their meshes made from the world's heights (`model.mesh_vert`, `mesh_normal`,
+  `geom_pos`), bumping `slot_version` so that each renderer re-uploads the changed slots (sim.sensors.camera).
 - **Physics terrain window** (`Scene.recenter_terrain`): the physics height field is a window of
   `world.height_m` on a mocap body; it is moved with the vehicle by copying the aligned block of the world grid
   into `model.hfield_data` and moving the mocap body, so the contact surface under the wheels never changes
   (same grid nodes, same heights) while memory and GPU upload stay independent of the world's size. hfield
   rows run south -> north (the north-up grid is flipped); elevation is normalized to [0, 1] x size[2] above
   the geom's z (DESIGN.md).
-- **Culling** (`Scene.prepare_render`; render cost must not grow with the route): every tile and object geom
+- **Culling** (`Scene.prepare_render`; render cost must not grow with the route): every slot and object geom
   lives in `GROUP_HIDDEN`; before each camera render the geoms inside that camera's view cone and within
   `render_radius_m` move into `GROUP_VISIBLE` (a vectorized write to `model.geom_group`) and the RGB or IR
   materials are swapped in (`model.geom_matid`, `model.geom_rgba`). So the vertices drawn depend on the view,
@@ -31,7 +33,9 @@ from scipy.spatial import cKDTree
 
 from sim.scenario import Season, TimeOfDay
 from sim.ugv import constants as C
+from sim.world.ground_cover import GroundVegetation
 from sim.world.model import World
+from sim.world.tile_mesh import tile_mesh, tile_origin, write_slot_mesh
 from simimap.config import Config
 from simimap.types import Modality
 
@@ -76,8 +80,7 @@ class Scene:
     season: Season
     time_of_day: TimeOfDay
     cfg: SceneConfig
-    tile_geom_ids: np.ndarray  # (T,) int, near level of detail
-    tile_far_geom_ids: np.ndarray  # (T,) int, far level of detail (same texture)
+    tile_sw_m: np.ndarray  # (T,2) tile south-west corners
     tile_xy_map_m: np.ndarray  # (T,2) tile centres
     tile_radius_m: float
     tile_tex_rgb: np.ndarray  # (T,P,P,3) uint8 ground texture of each tile (row 0 = north), CPU cache
@@ -86,6 +89,8 @@ class Scene:
     slot_tex_ir: np.ndarray  # (K,)
     slot_mat_rgb: np.ndarray  # (K,) material ids of the slots
     slot_mat_ir: np.ndarray  # (K,)
+    slot_geom_ids: np.ndarray  # (K,2) mesh geoms of the slots: near, far level of detail (same texture)
+    slot_mesh_ids: np.ndarray  # (K,2) their meshes
     tile_slot: np.ndarray  # (T,) slot holding each tile's texture, -1 = not loaded
     slot_tile: np.ndarray  # (K,) tile in each slot, -1 = free
     slot_version: np.ndarray  # (K,) int64, bumped whenever a slot's texture data change
@@ -102,6 +107,7 @@ class Scene:
     hfield_z0_m: float  # height of normalized elevation 0
     hfield_zrange_m: float  # size[2]
     hfield_center_xy_m: np.ndarray  # (2,) current window centre
+    canopy: GroundVegetation | None = None  # the ground-vegetation layer the tiles' surface is raised by
     sky_top_rgb: tuple[float, float, float] = (0.35, 0.55, 0.85)  # zenith colour (0-1)
     sky_horizon_rgb: tuple[float, float, float] = (0.78, 0.84, 0.9)
     _tile_tree: cKDTree | None = None
@@ -114,9 +120,9 @@ class Scene:
     def stream_radius_m(self) -> float:
         return self.cfg.render_radius_m + self.tile_radius_m + 10.0
 
-    def stream_textures(self, xy_map_m: np.ndarray, force: bool = False) -> int:
-        """Load the textures of every tile within `stream_radius_m` of xy (2,) into slots; returns how many
-        slots were (re)written. Does nothing while xy is within 4 m of the last call's point, unless
+    def stream_tiles(self, xy_map_m: np.ndarray, force: bool = False) -> int:
+        """Load every tile within `stream_radius_m` of xy (2,) into a slot (its textures and meshes); returns how
+        many slots were (re)written. Does nothing while xy is within 4 m of the last call's point, unless
         `force`."""
         xy = np.asarray(xy_map_m, dtype=np.float64)[:2]
         if self._tile_tree is None:
@@ -151,8 +157,22 @@ class Scene:
             ):
                 adr = m.tex_adr[tex_id]
                 m.tex_data[adr : adr + pixels.size] = pixels.ravel()
+            self._write_tile_meshes(tile, slot)
             self.slot_version[slot] += 1
         return len(new)
+
+    def _write_tile_meshes(self, tile: int, slot: int) -> None:
+        """Put a tile's near and far meshes (from the world's heights, as the build made the template) into a
+        slot and place the slot's geoms at the tile."""
+        x0, y0 = self.tile_sw_m[tile]
+        origin = None
+        for lod, step in enumerate((self.cfg.tile_vertex_m, self.cfg.tile_far_vertex_m)):
+            verts, faces, _ = tile_mesh(float(x0), float(y0), self.cfg.tile_size_m, step, self.world,
+                                        canopy=self.canopy)
+            if origin is None:
+                origin = tile_origin(self.tile_xy_map_m[tile], verts)
+            write_slot_mesh(self.model, int(self.slot_mesh_ids[slot, lod]), int(self.slot_geom_ids[slot, lod]),
+                            verts, faces, origin)
 
     # --- physics terrain -----------------------------------------------------------------------------------
     def recenter_terrain(self, data: mujoco.MjData, xy_map_m: np.ndarray, force: bool = False) -> bool:
@@ -184,6 +204,7 @@ class Scene:
     # --- rendering -----------------------------------------------------------------------------------------
     def prepare_render(
         self,
+        data: mujoco.MjData,
         cam_pos_map_m: np.ndarray,
         cam_forward_map: np.ndarray,
         hfov_rad: float,
@@ -192,6 +213,8 @@ class Scene:
     ) -> int:
         """Show only the tiles/objects in one camera's view and swap in the modality's materials.
 
+        data: the render model's state the image is drawn from (its kinematics computed): when tiles are streamed
+        into slots here, its kinematics are recomputed, so that their geoms are drawn where they now are.
         cam_pos_map_m (3,), cam_forward_map (3,) unit optical axis in the map frame. A geom is shown when it
         is within `render_radius_m` of the camera and its bounding circle overlaps the horizontal view cone
         (plus a margin for the vertical field of view); tiles farther than `lod_distance_m` use their coarse
@@ -202,7 +225,9 @@ class Scene:
         if self._visible is not None and len(self._visible):
             m.geom_group[self._visible] = C.GROUP_HIDDEN
         p = np.asarray(cam_pos_map_m, dtype=np.float64)[:2]
-        self.stream_textures(p)
+        if self.stream_tiles(p):
+            mujoco.mj_kinematics(m, data)
+            mujoco.mj_camlight(m, data)
         f = np.asarray(cam_forward_map, dtype=np.float64)[:2]
         fn = np.linalg.norm(f)
         # a camera looking (nearly) straight down sees all around: no yaw culling
@@ -212,7 +237,7 @@ class Scene:
         shown = []
         tiles_shown = np.zeros(0, np.intp)
         for tree, ids, xy, rad in (
-            (self._tile_tree, self.tile_geom_ids, self.tile_xy_map_m, None),
+            (self._tile_tree, None, self.tile_xy_map_m, None),
             (self._obj_tree, self.obj_geom_ids, self.obj_xy_map_m, self.obj_radius_m),
         ):
             if tree is None:
@@ -235,8 +260,8 @@ class Scene:
             if rad is None:
                 keep &= self.tile_slot[idx] >= 0
                 tiles_shown = idx[keep]
-                far = dist[keep] > self.cfg.lod_distance_m
-                shown.append(np.where(far, self.tile_far_geom_ids[tiles_shown], ids[tiles_shown]))
+                far = (dist[keep] > self.cfg.lod_distance_m).astype(np.intp)
+                shown.append(self.slot_geom_ids[self.tile_slot[tiles_shown], far])
             else:
                 keep &= rr >= rad_per_px * np.maximum(dist, 1e-6)
                 shown.append(ids[idx[keep]])
@@ -244,7 +269,7 @@ class Scene:
         m.geom_group[vis] = C.GROUP_VISIBLE
         self._visible = vis
         slots = self.tile_slot[tiles_shown]
-        tile_geoms = np.concatenate([self.tile_geom_ids[tiles_shown], self.tile_far_geom_ids[tiles_shown]])
+        tile_geoms = self.slot_geom_ids[slots].T.ravel()  # near geoms, then far ones
         if modality is Modality.IR:
             m.geom_matid[tile_geoms] = np.tile(self.slot_mat_ir[slots], 2)
             m.geom_matid[self.obj_geom_ids] = self.obj_mat_ir
