@@ -32,43 +32,32 @@ LAYER_STEP_M = 0.1
 
 
 @numba.njit(cache=True, inline="always")
-def _above_layer_top(t, ox, oy, oz, dx, dy, dz, layer, terrain):
+def _above_layer_top(t, ox, oy, oz, dx, dy, dz, veg_h, x_min, y_max, m_per_px, z, tx_min, ty_max, inv_tm):
     """Height (m) of the ray point o + t d above the vegetation layer's top there (terrain + layer height,
     nearest layer cell, 0 outside the layer's canvas)."""
-    z, tx_min, ty_max, t_m = terrain
-    veg_h, _, x_min, y_max, m_per_px = layer
-    H, W = veg_h.shape
     x, y = ox + t * dx, oy + t * dy
     col = np.rint((x - x_min) / m_per_px - 0.5)
     row = np.rint((y_max - y) / m_per_px - 0.5)
     h = 0.0
-    if 0 <= col < W and 0 <= row < H:
+    if 0 <= col < veg_h.shape[1] and 0 <= row < veg_h.shape[0]:
         h = veg_h[int(row), int(col)]
-    return oz + t * dz - bilinear_height(x, y, z, tx_min, ty_max, 1.0 / t_m, z.shape[0], z.shape[1]) - h
-
-
-@numba.njit(cache=True, inline="always")
-def layer_entry_range(r, ox, oy, oz, dx, dy, dz, layer, terrain, step):
-    """Range (m) along the ray (origin o, unit direction d, map frame) at which it enters the vegetation layer
-    before its ground hit at range r: marched back from the hit in `step`s over the real terrain and layer
-    heights until the ray is above the layer's top, then refined linearly (0 if it never leaves the layer)."""
-    t_in, f_in = r, _above_layer_top(r, ox, oy, oz, dx, dy, dz, layer, terrain)
-    while t_in > 0.0:
-        t = max(t_in - step, 0.0)
-        f = _above_layer_top(t, ox, oy, oz, dx, dy, dz, layer, terrain)
-        if f >= 0.0:
-            return t + (t_in - t) * f / (f - f_in) if f > f_in else t
-        t_in, f_in = t, f
-    return 0.0
+    return oz + t * dz - bilinear_height(x, y, z, tx_min, ty_max, inv_tm, z.shape[0], z.shape[1]) - h
 
 
 @numba.njit(cache=True)
 def vegetation_returns(r, kind, poses, dirs, n_beams, layer, terrain, unit_exp):
     """In place: every finite terrain return r[i] (ray i = column * n_beams + beam, direction dirs[i] in the
     LiDAR frame) whose ground hit lies in the ground-vegetation layer (VegetationGrid) moved into the layer as
-    GroundVegetation.apply does (same march, same nearest-cell lookups), the j-th such ray using unit_exp[j]."""
+    GroundVegetation.apply does (same march, same nearest-cell lookups), the j-th such ray using unit_exp[j].
+
+    The layer entry: marched back from the ground hit at range r in LAYER_STEP_M steps over the real terrain and
+    layer heights until the ray is above the layer's top, then refined linearly between the last two samples (0 if
+    it never leaves the layer). ~9 steps a ray on default (548k a scan); the height above the top at the hit itself
+    is evaluated only when the first step already leaves the layer (the only time the refinement needs it)."""
     origins, rots = poses
     veg_h, veg_k, x_min, y_max, m_per_px = layer
+    z, tx_min, ty_max, t_m = terrain
+    inv_tm = 1.0 / t_m
     H, W = veg_h.shape
     j = 0
     for i in range(r.shape[0]):
@@ -80,7 +69,8 @@ def vegetation_returns(r, kind, poses, dirs, n_beams, layer, terrain, unit_exp):
         dy = R[1, 0] * dirs[i, 0] + R[1, 1] * dirs[i, 1] + R[1, 2] * dirs[i, 2]
         dz = R[2, 0] * dirs[i, 0] + R[2, 1] * dirs[i, 1] + R[2, 2] * dirs[i, 2]
         ox, oy, oz = origins[c, 0], origins[c, 1], origins[c, 2]
-        gx, gy = ox + r[i] * dx, oy + r[i] * dy
+        ri = r[i]
+        gx, gy = ox + ri * dx, oy + ri * dy
         col = np.rint((gx - x_min) / m_per_px - 0.5)
         row = np.rint((y_max - gy) / m_per_px - 0.5)
         e = unit_exp[j]
@@ -89,9 +79,19 @@ def vegetation_returns(r, kind, poses, dirs, n_beams, layer, terrain, unit_exp):
             continue
         if veg_h[int(row), int(col)] <= 0:
             continue
-        entry = layer_entry_range(r[i], ox, oy, oz, dx, dy, dz, layer, terrain, LAYER_STEP_M)
+        entry, t_in, f_in = 0.0, ri, np.nan
+        while t_in > 0.0:
+            t = max(t_in - LAYER_STEP_M, 0.0)
+            f = _above_layer_top(t, ox, oy, oz, dx, dy, dz, veg_h, x_min, y_max, m_per_px, z, tx_min, ty_max, inv_tm)
+            if f >= 0.0:
+                if t_in == ri:  # the first step: the previous sample is the hit itself
+                    f_in = _above_layer_top(ri, ox, oy, oz, dx, dy, dz, veg_h, x_min, y_max, m_per_px, z, tx_min,
+                                            ty_max, inv_tm)
+                entry = t + (t_in - t) * f / (f - f_in) if f > f_in else t
+                break
+            t_in, f_in = t, f
         depth = e / veg_k[int(row), int(col)]
-        if entry + depth < r[i]:
+        if entry + depth < ri:
             r[i] = entry + depth
 
 
