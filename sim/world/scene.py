@@ -91,9 +91,9 @@ class Scene:
     slot_mat_ir: np.ndarray  # (K,)
     slot_geom_ids: np.ndarray  # (K,2) mesh geoms of the slots: near, far level of detail (same texture)
     slot_mesh_ids: np.ndarray  # (K,2) their meshes
-    tile_slot: np.ndarray  # (T,) slot holding each tile's texture, -1 = not loaded
+    tile_slot: np.ndarray  # (T,) slot holding each tile (its textures and meshes), -1 = not loaded
     slot_tile: np.ndarray  # (K,) tile in each slot, -1 = free
-    slot_version: np.ndarray  # (K,) int64, bumped whenever a slot's texture data change
+    slot_version: np.ndarray  # (K,) int64, bumped whenever a slot takes another tile
     obj_geom_ids: np.ndarray  # (G,)
     obj_xy_map_m: np.ndarray  # (G,2)
     obj_radius_m: np.ndarray  # (G,) horizontal bounding radius
