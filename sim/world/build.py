@@ -42,6 +42,7 @@ from sim.world.build_objects import OBJ_MAT_IR, OBJ_MAT_RGB, ObjectGeoms, add_ob
 from sim.world.build_tiles import (
     add_texture_slots,
     add_tile_slots,
+    slot_mesh_names,
     slot_names,
     texture_px,
     tile_corners,
@@ -134,7 +135,7 @@ def build_scene(
         sky_top_rgb=tuple(sky[0]),
         sky_horizon_rgb=tuple(sky[1]),
     )
-    scene._tile_tree = cKDTree(scene.tile_xy_map_m) if len(scene.slot_tile) else None
+    scene._tile_tree = cKDTree(scene.tile_xy_map_m) if len(scene.tile_xy_map_m) else None
     scene._obj_tree = cKDTree(scene.obj_xy_map_m) if len(scene.obj_geom_ids) else None
     return scene
 
@@ -301,10 +302,8 @@ def _tile_fields(
         slot_tex_ir=np.array([tid(b) for _, b in names], np.intp),
         slot_mat_rgb=np.array([mid(a) for a, _ in names], np.intp),
         slot_mat_ir=np.array([mid(b) for _, b in names], np.intp),
-        slot_geom_ids=np.array([[gid(f"{C.TILE_PREFIX}{k}{lod}") for lod in ("", "_far")] for k in range(n_slots)],
-                               np.intp).reshape(n_slots, 2),
-        slot_mesh_ids=np.array([[meid(f"{C.TILE_PREFIX}{k}{lod}") for lod in ("", "_far")] for k in range(n_slots)],
-                               np.intp).reshape(n_slots, 2),
+        slot_geom_ids=np.array([[gid(n) for n in slot_mesh_names(k)] for k in range(n_slots)], np.intp).reshape(-1, 2),
+        slot_mesh_ids=np.array([[meid(n) for n in slot_mesh_names(k)] for k in range(n_slots)], np.intp).reshape(-1, 2),
         tile_slot=np.full(n_tiles, -1, np.intp),
         slot_tile=np.full(n_slots, -1, np.intp),
         slot_version=np.zeros(n_slots, np.int64),

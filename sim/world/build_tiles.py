@@ -107,6 +107,11 @@ def slot_names(n_slots: int) -> list[tuple[str, str]]:
     return [(f"slot_{k}_rgb", f"slot_{k}_ir") for k in range(n_slots)]
 
 
+def slot_mesh_names(k: int) -> tuple[str, str]:
+    """(near, far) mesh = geom name of mesh slot k."""
+    return (f"{C.TILE_PREFIX}{k}", f"{C.TILE_PREFIX}{k}_far")
+
+
 def add_texture_slots(spec: mujoco.MjSpec, n_slots: int, tex_px: int) -> None:
     """The fixed pool of streamed slot textures and their materials, per modality (IR materials are emissive,
     so the IR image is independent of lighting); blank until the Scene streams tile textures in."""
@@ -142,14 +147,11 @@ def add_tile_slots(
         return
     S = cfg.tile_size_m
     _, tex_px = texture_px(cfg)
-    template = {}
-    for suffix, step in (("", cfg.tile_vertex_m), ("_far", cfg.tile_far_vertex_m)):
-        template[suffix] = tile_mesh(float(sw[0, 0]), float(sw[0, 1]), S, step, world,
-                                     tex_margin=TEXTURE_MARGIN_PX / tex_px, canopy=canopy)
-    origin = tile_origin(centers[0], template[""][0])
+    template = [tile_mesh(float(sw[0, 0]), float(sw[0, 1]), S, step, world, tex_margin=TEXTURE_MARGIN_PX / tex_px,
+                          canopy=canopy) for step in cfg.lod_vertex_m]  # (near, far)
+    origin = tile_origin(centers[0], template[0][0])
     for k in range(n_slots):
-        for suffix, (verts, faces, uv) in template.items():
-            name = f"{C.TILE_PREFIX}{k}{suffix}"
+        for name, (verts, faces, uv) in zip(slot_mesh_names(k), template, strict=True):
             mesh = spec.add_mesh(name=name)
             mesh.uservert = (verts - origin).ravel().astype(np.float32)
             mesh.userface = faces.ravel().astype(np.int32)

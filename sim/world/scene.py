@@ -62,6 +62,11 @@ class SceneConfig(Config):
     texture_slots: int = 200  # streamed tile textures per modality (GL contexts hold at most 1000 textures)
     msaa_samples: int = 0  # offscreen multisampling: 4 costs ~40 % more per image on llvmpipe
     render_terrain: bool = True  # False: no render tiles or ground textures (no cameras; builds in seconds)
+
+    @property
+    def lod_vertex_m(self) -> tuple[float, float]:
+        """Vertex spacing (m) of a tile's meshes by level of detail: (near, far)."""
+        return (self.tile_vertex_m, self.tile_far_vertex_m)
     physics_objects_m: float = 30.0  # objects within this distance of the route collide (physics model)
 
 
@@ -166,7 +171,7 @@ class Scene:
         slot and place the slot's geoms at the tile."""
         x0, y0 = self.tile_sw_m[tile]
         origin = None
-        for lod, step in enumerate((self.cfg.tile_vertex_m, self.cfg.tile_far_vertex_m)):
+        for lod, step in enumerate(self.cfg.lod_vertex_m):
             verts, faces, _ = tile_mesh(float(x0), float(y0), self.cfg.tile_size_m, step, self.world,
                                         canopy=self.canopy)
             if origin is None:
