@@ -53,6 +53,7 @@ sys.path.insert(0, str(ROOT))
 
 CONFIGS = ("run", "run_all", "run_reference", "replay", "replay_reference")
 ACCURACY_CONFIGS = ("run_all", "run_all_reference")  # per seed with --seeds: every method, fast and reference
+ALL_METHODS = ("simimappose", "colormappose", "odometry")  # what the run_all configurations localize
 REFERENCE_NCC = {"method": {"ncc": {"method": "reference"}}}
 
 
@@ -67,7 +68,7 @@ def _child(config: str, args: argparse.Namespace) -> None:
     from testbed.sources import LogSource, ScenarioOverrides, SimulatedSource, load_scenario
 
     reference = config.endswith("_reference")
-    methods = ("simimappose", "colormappose", "odometry") if config.startswith("run_all") else ("simimappose",)
+    methods = ALL_METHODS if config.startswith("run_all") else ("simimappose",)
     counter = _WorkCounter() if config == "replay" else None
     if config.startswith("run"):
         scenario = load_scenario(args.scene, ScenarioOverrides(max_duration_s=args.max_duration, seed=args.seed))
@@ -351,13 +352,13 @@ def accuracy(args: argparse.Namespace, seeds: list[int]) -> int:
             if not (result / "peak_rss.json").exists():
                 print(f"{config} seed {seed}: running", flush=True)
                 _measure(config, args, result)
-            for method in ("simimappose", "colormappose", "odometry"):
+            for method in ALL_METHODS:
                 m = json.loads((result / method / "metrics.json").read_text())
                 rows.setdefault((method, config), []).append((m["ate_m"], m["lpe_m"]))
     lines = [f"seeds {seeds}, {args.scene}, max duration {args.max_duration or 'whole route'} s", "",
              "| method | ATE m (this / reference) | LPE m (this / reference) | within max(10 %, 0.05 m) |",
              "|---|---|---|---|"]
-    for method in ("simimappose", "colormappose", "odometry"):
+    for method in ALL_METHODS:
         (a_ate, a_lpe), (r_ate, r_lpe) = (tuple(sum(v) / len(v) for v in zip(*rows[(method, c)], strict=True))
                                           for c in ACCURACY_CONFIGS)
         ok = all(abs(a - r) <= max(0.1 * r, 0.05) for a, r in ((a_ate, r_ate), (a_lpe, r_lpe)))
