@@ -13,7 +13,8 @@ import numba
 import numpy as np
 
 from sim.sensors.lidar import OBJ_GRID_CELL_M, LidarSensor
-from sim.sensors.lidar_kernels import ColumnPoses, Hits, column_frame, column_terrain, ellipsoid_hit, trunk_hit
+from sim.sensors.lidar_kernels import ColumnPoses, Hits, column_frame, ellipsoid_hit, trunk_hit
+from sim.sensors.lidar_terrain import column_terrain, no_bound
 from sim.world.model import World
 
 
@@ -145,8 +146,9 @@ def hit_objects(ray, best, seed, grid, objs):
 
 
 @numba.njit(cache=True, parallel=True)
-def cast_scan_reference(poses, fan, scan_seed, s_max, terrain, grid, objs, out):
-    """As sim.sensors.lidar_kernels.cast_scan, objects by hit_objects (grid: FootprintGrid)."""
+def cast_scan_reference(poses, fan, scan_seed, s_max, terrain, bound, grid, objs, out):
+    """As sim.sensors.lidar_kernels.cast_scan, objects by hit_objects (grid: FootprintGrid); `reference_cast`
+    walks every column's terrain to the end (bound: no_bound())."""
     n_cols = poses.origins.shape[0]
     cos_el, sin_el = fan.cos_el, fan.sin_el
     n_beams = cos_el.shape[0]
@@ -155,7 +157,7 @@ def cast_scan_reference(poses, fan, scan_seed, s_max, terrain, grid, objs, out):
     out_range, out_kind, out_obj = out  # plain arrays inside the prange loop (a parfor does not write through a tuple)
     for j in numba.prange(n_cols):
         col = column_frame(poses, fan, j)
-        s_terr = column_terrain(col, cos_el, tan_el, s_max, terrain)
+        s_terr = column_terrain(col, cos_el, tan_el, s_max, terrain, bound)
         for b in range(n_beams):
             ray = (col.ox, col.oy, col.oz, cos_el[b] * col.ux + sin_el[b] * col.vx,
                    cos_el[b] * col.uy + sin_el[b] * col.vy, cos_el[b] * col.uz + sin_el[b] * col.vz)
@@ -181,5 +183,5 @@ def reference_cast(
     out = Hits(np.empty(C * B), np.empty(C * B, dtype=np.int8), np.empty(C * B, dtype=np.int32))
     grid = footprint_grid(sensor.world, OBJ_GRID_CELL_M)
     cast_scan_reference(poses, sensor._fan, np.uint64(foliage_seed), float(sensor.cfg.max_range_m),
-                        sensor._terrain, grid, sensor._objects, out)
+                        sensor._terrain, no_bound(), grid, sensor._objects, out)
     return out.range_m.reshape(C, B), out.kind.reshape(C, B), out.obj.reshape(C, B)

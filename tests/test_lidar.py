@@ -17,6 +17,7 @@ from sim.sensors.lidar import (
     beam_elevations_rad,
     range_image,
 )
+from sim.sensors.lidar_terrain import TerrainBound, no_bound
 from sim.world.ground_cover import GROUND_VEGETATION_H_K, GroundVegetation
 from sim.world.model import LandCover, ObjectKind, Objects, World
 from simimap.geo import GeoFrame, MapCanvas
@@ -335,6 +336,42 @@ def test_fast_object_pass_matches_the_per_ray_reference_exactly():
         assert {HIT_TRUNK, HIT_FOLIAGE, HIT_ROCK} <= set(np.unique(k1).tolist())
         assert np.array_equal(k1, k2) and np.array_equal(o1, o2)
         assert np.array_equal(r1, r2)
+
+
+def test_the_terrain_walk_ends_early_without_changing_a_return():
+    """Tilted, moving poses over hills wider than the range: the bounded walk gives what the whole walk gives, bit
+    for bit, and the bound is really consulted (a bound that wrongly says the far terrain is low loses the far
+    returns and only those)."""
+    w = synthetic_world(n=480)  # 240 m square: the 100 m walks stay on the grid
+    cfg = LidarConfig(beams=64, azimuth_steps=512, ground_vegetation=False)
+    s = LidarSensor(w, cfg, np.eye(4))
+    T, t = column_poses(w, cfg.azimuth_steps, speed_m_s=6.0, yaw_rate=0.4)
+    roll, pitch = np.deg2rad(4.0), np.deg2rad(-3.0)
+    Rx = np.array([[1, 0, 0], [0, np.cos(roll), -np.sin(roll)], [0, np.sin(roll), np.cos(roll)]])
+    Ry = np.array([[np.cos(pitch), 0, np.sin(pitch)], [0, 1, 0], [-np.sin(pitch), 0, np.cos(pitch)]])
+    bound = s._terrain_bound
+    whole = []
+    for TT in (T, T @ np.block([[Rx @ Ry, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]])):
+        r1, k1, _ = s.cast(TT, t_cols_s=t)
+        s._terrain_bound = no_bound()
+        whole.append(s.cast(TT, t_cols_s=t))
+        s._terrain_bound = bound
+        assert np.array_equal(k1, whole[-1][1]) and np.array_equal(r1, whole[-1][0])
+        assert (k1 == HIT_TERRAIN).mean() > 0.3 and np.isfinite(r1[k1 == HIT_TERRAIN]).all()
+    # a lying bound: terrain far below everywhere beyond 40 m of the origin
+    nb_r, nb_c = bound.zmax.shape
+    rows, cols = np.mgrid[0:nb_r, 0:nb_c]
+    side_m = bound.block * w.canvas.m_per_px
+    cx, cy = w.canvas.x_min_m + (cols + 0.5) * side_m, w.canvas.y_max_m - (rows + 0.5) * side_m
+    zmax = np.where(np.hypot(cx, cy) > 40.0, -1e9, bound.zmax)
+    s._terrain_bound = TerrainBound(zmax, bound.block, bound.reach_m)
+    r3, k3, _ = s.cast(T, t_cols_s=t)
+    r2, k2, _ = whole[0]
+    hit, hit3 = k2 == HIT_TERRAIN, k3 == HIT_TERRAIN
+    assert np.array_equal(r3[hit3], r2[hit3])  # what it keeps is the whole walk's
+    assert np.all(hit3[hit & (r2 < 20.0)])  # near returns stay
+    lost = hit & ~hit3
+    assert lost.sum() > 100 and r2[lost].min() > 20.0  # far ones are lost: the walk stopped there
 
 
 def _west_grass_layer():

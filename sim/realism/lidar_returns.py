@@ -45,7 +45,8 @@ import numba
 import numpy as np
 
 from sim.realism.config import LidarReturnEffects
-from sim.sensors.lidar_kernels import HIT_FOLIAGE, HIT_TERRAIN, HIT_TRUNK, bilinear_height, uniform_hash
+from sim.sensors.lidar_kernels import HIT_FOLIAGE, HIT_TERRAIN, HIT_TRUNK, uniform_hash
+from sim.sensors.lidar_terrain import bilinear_height
 from sim.world.model import LandCover
 
 # Typical reflectance at 865 nm (the OS1's wavelength), read from the spectra of the ASTER spectral library

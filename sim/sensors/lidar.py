@@ -37,9 +37,11 @@ column's firing time, so a swaying crown is also rolling-shutter distorted; trun
 Speed: the terrain is cast one column at a time. All beams of a column lie in one plane through the origin;
 one walk along the terrain's cross-section with that plane finds every beam's first crossing (occlusion
 included), which is then refined on the beam's own ray (bisection + secant), so a column costs O(samples +
-beams) instead of O(beams x steps). Objects: a 2D DDA through a uniform grid of object indices, with a
-per-cell top height to skip cells a ray passes above. `prange` over columns; the thread count follows numba's
-configuration (NUMBA_NUM_THREADS, or `numba.set_num_threads`). The kernels are in sim.sensors.lidar_kernels.
+beams) instead of O(beams x steps), and it stops once every beam still unfound is above a coarse bound of the
+terrain ahead (sim.sensors.lidar_terrain; 18.2 -> 14.9 ms a default scan's terrain on one core). Objects: a 2D
+DDA through a uniform grid of object indices, with a per-cell top height to skip cells a ray passes above.
+`prange` over columns; the thread count follows numba's configuration (NUMBA_NUM_THREADS, or
+`numba.set_num_threads`). The kernels are in sim.sensors.lidar_kernels and sim.sensors.lidar_terrain.
 """
 
 from __future__ import annotations
@@ -63,10 +65,10 @@ from sim.sensors.lidar_kernels import (
     ObjectArrays,
     RayFan,
     Sway,
-    TerrainGrid,
     cast_scan,
 )
 from sim.sensors.lidar_returns import VegetationGrid, assemble_points, count_returns, vegetation_returns
+from sim.sensors.lidar_terrain import TerrainGrid, terrain_bound
 from sim.sensors.noise import dropout_mask
 from sim.world.ground_cover import GroundVegetation
 from sim.world.model import ObjectKind, World
@@ -225,6 +227,7 @@ class LidarSensor:
             raise ValueError(f"world.height_m must be a (H,W) grid with H,W >= 2, got shape {z.shape}")
         c = world.canvas
         self._terrain = TerrainGrid(z, float(c.x_min_m), float(c.y_max_m), float(c.m_per_px))
+        self._terrain_bound = terrain_bound(self._terrain)  # ends a column's terrain walk early (lidar_terrain)
 
         o = world.objects
         f8 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
@@ -278,8 +281,8 @@ class LidarSensor:
             raise ValueError(f"t_cols_s must have shape ({C},) (one time per column), got {t.shape}")
         poses = ColumnPoses(np.ascontiguousarray(T[:, :3, 3]), np.ascontiguousarray(T[:, :3, :3]))
         out = Hits(np.empty(C * B), np.empty(C * B, dtype=np.int8), np.empty(C * B, dtype=np.int32))
-        cast_scan(poses, self._fan, np.uint64(foliage_seed), float(self.cfg.max_range_m), self._terrain, self._grid,
-                  self._objects, self._sway, t, out)
+        cast_scan(poses, self._fan, np.uint64(foliage_seed), float(self.cfg.max_range_m), self._terrain,
+                  self._terrain_bound, self._grid, self._objects, self._sway, t, out)
         return out.range_m.reshape(C, B), out.kind.reshape(C, B), out.obj.reshape(C, B)
 
     def scan(self, T_map_lidar_cols: np.ndarray, t_cols_s: np.ndarray, rng: np.random.Generator) -> LidarScan:

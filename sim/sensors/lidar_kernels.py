@@ -3,7 +3,8 @@
 The kernels take their inputs as a few grouped bundles (numba passes tuples of arrays and scalars by value, and
 inlines the small ones, so the grouping costs nothing):
 
-- `TerrainGrid`: the world's north-up height grid and where it lies on the map;
+- `TerrainGrid`, `TerrainBound`: the world's north-up height grid, where it lies on the map, and the bound that
+  ends a column's terrain walk early (both in sim.sensors.lidar_terrain, with the terrain walk);
 - `ObjectArrays`: the objects' shapes, one array per attribute (K,), plus each one's foliage extinction;
 - `CenterGrid`: a CSR uniform grid of object centres and the size bounds the per-column object pass needs;
 - `Sway`: the wind's sway of each crown (sim.realism.wind), evaluated at each column's firing time;
@@ -23,18 +24,10 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from sim.sensors.lidar_terrain import column_terrain
+
 # Hit kinds reported by `LidarSensor.cast` (for tests and debugging).
 HIT_NONE, HIT_TERRAIN, HIT_TRUNK, HIT_FOLIAGE, HIT_ROCK = 0, 1, 2, 3, 4
-
-
-class TerrainGrid(NamedTuple):
-    """Bilinear height grid (World.height_m): z (H,W) float64 north-up, x of its west edge, y of its north edge,
-    cell size (m)."""
-
-    z: np.ndarray
-    x_min_m: float
-    y_max_m: float
-    m_per_px: float
 
 
 class ObjectArrays(NamedTuple):
@@ -123,107 +116,6 @@ class Hits(NamedTuple):
 
 
 @numba.njit(cache=True, inline="always")
-def bilinear_height(x, y, z, x_min, y_max, inv_m, h, w):
-    """Bilinear height at map (x, y); identical to World.height_at (edge-clamped)."""
-    c = (x - x_min) * inv_m - 0.5
-    r = (y_max - y) * inv_m - 0.5
-    c = min(max(c, 0.0), w - 1.000001)
-    r = min(max(r, 0.0), h - 1.000001)
-    c0 = int(c)
-    r0 = int(r)
-    fc = c - c0
-    fr = r - r0
-    top = z[r0, c0] * (1.0 - fc) + z[r0, c0 + 1] * fc
-    bot = z[r0 + 1, c0] * (1.0 - fc) + z[r0 + 1, c0 + 1] * fc
-    return top * (1.0 - fr) + bot * fr
-
-
-@numba.njit(cache=True)
-def terrain_column(col, cos_el, tan_el, s_max, terrain, out_s):
-    """Terrain ranges of all beams of one column (out_s[b] = inf where a beam meets no terrain within s_max).
-
-    The beams of a column lie in one plane through the LiDAR origin o, spanned by u (the column's direction at
-    zero elevation) and v (the LiDAR's z axis): beam b is d_b = cos(el_b) u + sin(el_b) v. Walk the terrain's
-    cross-section with that plane once, in steps of half a height cell along u: at abscissa a the section's
-    ordinate is b(a) (one Newton step along v from the previous sample). Beam b is under the
-    terrain at a iff b(a) >= a tan(el_b), so, beams being sorted by elevation, a single pass finds each beam's
-    first crossing (occlusion included) in O(samples + beams). Each crossing is then bracketed and refined on
-    the beam's own ray (Illinois regula falsi on f(s) = z_ray(s) - h(xy_ray(s))). Known approximation: a beam
-    that grazes a crest between two samples by a few millimetres (measured: < 1 cm, ~0.1 % of the beams on
-    rough ground) passes it; far below the range noise.
-    """
-    ox, oy, oz, ux, uy, uz, vx, vy, vz = col
-    z, x_min, y_max, m_per_px = terrain
-    inv_m = 1.0 / m_per_px
-    h, w = z.shape
-    n_beams = tan_el.shape[0]
-    for q in range(n_beams):
-        out_s[q] = np.inf
-    f0 = oz - bilinear_height(ox, oy, z, x_min, y_max, inv_m, h, w)
-    if f0 <= 0.0:  # origin under the ground: every beam is blind
-        for q in range(n_beams):
-            out_s[q] = 0.0
-        return
-    step = 0.5 * m_per_px
-    n_steps = int(math.ceil(s_max / step))
-    bb = -f0 / vz  # ordinate of the section under the origin
-    beam = 0
-    a_prev = 0.0
-    for k in range(1, n_steps + 1):
-        a = k * step
-        # One Newton step along v from the previous sample's ordinate (exact when v is vertical; the residual
-        # is tiny for a tilted LiDAR, and the crossing is bracketed again on each beam's exact ray below).
-        g = oz + a * uz + bb * vz - bilinear_height(ox + a * ux + bb * vx, oy + a * uy + bb * vy, z, x_min, y_max,
-                                                    inv_m, h, w)
-        bb -= g / vz
-        while beam < n_beams and bb >= a * tan_el[beam]:
-            ce = cos_el[beam]
-            se = tan_el[beam] * ce
-            dx = ce * ux + se * vx
-            dy = ce * uy + se * vy
-            dz = ce * uz + se * vz
-            ds = step / ce
-            lo = a_prev / ce
-            hi = a / ce
-            flo = oz + lo * dz - bilinear_height(ox + lo * dx, oy + lo * dy, z, x_min, y_max, inv_m, h, w)
-            fhi = oz + hi * dz - bilinear_height(ox + hi * dx, oy + hi * dy, z, x_min, y_max, inv_m, h, w)
-            while flo <= 0.0:  # crossed earlier than the section says: walk back (f(0) > 0 stops this)
-                hi, fhi = lo, flo
-                lo = max(lo - ds, 0.0)
-                flo = oz + lo * dz - bilinear_height(ox + lo * dx, oy + lo * dy, z, x_min, y_max, inv_m, h, w)
-            while fhi > 0.0 and hi < s_max:  # crosses later: walk forward on the exact ray
-                lo, flo = hi, fhi
-                hi = hi + ds
-                fhi = oz + hi * dz - bilinear_height(ox + hi * dx, oy + hi * dy, z, x_min, y_max, inv_m, h, w)
-            if fhi <= 0.0:
-                # Illinois (modified regula falsi) on the bracket: f is piecewise quadratic along the ray (the
-                # bilinear surface), so a few steps reach ~1e-5 m; the bracket is kept throughout.
-                side = 0
-                wlo, whi = flo, fhi  # Illinois-weighted end values
-                s_hit = hi
-                for _ in range(12):
-                    mid = (lo * whi - hi * wlo) / (whi - wlo)
-                    fm = oz + mid * dz - bilinear_height(ox + mid * dx, oy + mid * dy, z, x_min, y_max, inv_m, h,
-                                                         w)
-                    s_hit = mid
-                    if abs(fm) < 1e-6 or hi - lo < 1e-6:
-                        break
-                    if fm > 0.0:
-                        lo, wlo = mid, fm
-                        whi = whi * 0.5 if side == 1 else whi
-                        side = 1
-                    else:
-                        hi, whi = mid, fm
-                        wlo = wlo * 0.5 if side == -1 else wlo
-                        side = -1
-                out_s[beam] = s_hit
-            beam += 1
-        if beam == n_beams:
-            return
-        a_prev = a
-
-
-@numba.njit(cache=True, inline="always")
 def column_frame(poses, fan, j):
     """Column j's origin and plane (Column) from its pose and azimuth."""
     origins, rots = poses
@@ -234,17 +126,6 @@ def column_frame(poses, fan, j):
         rots[j, 2, 0] * fan.cos_az[j] + rots[j, 2, 1] * fan.sin_az[j],
         rots[j, 0, 2], rots[j, 1, 2], rots[j, 2, 2],
     )
-
-
-@numba.njit(cache=True, inline="always")
-def column_terrain(col, cos_el, tan_el, s_max, terrain):
-    """(B,) terrain range of each beam of a column (inf = none within s_max)."""
-    s = np.empty(cos_el.shape[0])
-    if col.vz > 0.2:
-        terrain_column(col, cos_el, tan_el, s_max, terrain, s)
-    else:  # LiDAR on its side (vehicle rolled over): no terrain model for that
-        s[:] = np.inf
-    return s
 
 
 @numba.njit(cache=True, inline="always")
@@ -469,7 +350,7 @@ def objects_column(col, beams, s_max, best, ray0, scan_seed, grid, objs, sway, t
 
 
 @numba.njit(cache=True, parallel=True)
-def cast_scan(poses, fan, scan_seed, s_max, terrain, grid, objs, sway, t_cols, out):
+def cast_scan(poses, fan, scan_seed, s_max, terrain, bound, grid, objs, sway, t_cols, out):
     """Cast C*B rays into out (Hits); ray i = j*B + b is column j, beam b, fired at t_cols[j] (s; the crowns'
     sway is evaluated then). Writes range (inf = miss), hit kind and object."""
     n_cols = poses.origins.shape[0]
@@ -480,7 +361,7 @@ def cast_scan(poses, fan, scan_seed, s_max, terrain, grid, objs, sway, t_cols, o
     out_range, out_kind, out_obj = out  # plain arrays inside the prange loop (a parfor does not write through a tuple)
     for j in numba.prange(n_cols):
         col = column_frame(poses, fan, j)
-        best_s = column_terrain(col, cos_el, tan_el, s_max, terrain)
+        best_s = column_terrain(col, cos_el, tan_el, s_max, terrain, bound)
         best_kind = np.zeros(n_beams, dtype=np.int8)
         best_obj = np.full(n_beams, -1, dtype=np.int32)
         for b in range(n_beams):

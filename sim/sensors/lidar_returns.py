@@ -11,7 +11,8 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from sim.sensors.lidar_kernels import HIT_TERRAIN, bilinear_height
+from sim.sensors.lidar_kernels import HIT_TERRAIN
+from sim.sensors.lidar_terrain import bilinear_height
 
 
 class VegetationGrid(NamedTuple):
