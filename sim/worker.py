@@ -4,7 +4,8 @@ simulated ones, on a machine with a core to spare.
 `SimulationWorker(scenario, world)` spawns a process that builds the same `Simulation` (same scenario, world,
 seed and configuration: the same frames, bit for bit, as in this process) and steps it to its end, putting each
 frame into a bounded queue while this process localizes the frames before it. `frames()` yields them in order;
-the worker runs at most `lookahead` frames ahead (a frame is ~8 MB: camera images and the scan). An exception in
+the worker runs at most `lookahead` frames ahead (a frame is ~5 MB: camera images and the scan), their arrays in
+shared memory (sim.frame_slots: a fifth of the simulation's frame budget went into the pipe). An exception in
 the worker is raised here, as its own type where it pickles (SimulationError: the vehicle stuck), with the
 worker's traceback in the log. `close()` (or the end of the stream) stops the worker.
 
@@ -23,6 +24,7 @@ import traceback
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
+from sim.frame_slots import SlotReader, SlotWriter
 from simimap.types import Frame, SensorRig
 
 if TYPE_CHECKING:
@@ -43,12 +45,14 @@ class WorkerEnd:
     sim_wall_s: float  # wall seconds the worker spent stepping the simulation
 
 
-def _simulation_worker(out: Any, scenario: Scenario, world: World, seed: int,
+def _simulation_worker(out: Any, free_slots: Any, n_slots: int, scenario: Scenario, world: World, seed: int,
                        cfg: SimulationConfig | None) -> None:
-    """Worker process: build the simulation, send its rig, then every frame, then a WorkerEnd (or the error)."""
+    """Worker process: build the simulation, send its rig, then every frame (through the shared-memory slots),
+    then a WorkerEnd (or the error)."""
     import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
+    slots = SlotWriter(free_slots, n_slots)
     try:
         from sim.simulation import Simulation
 
@@ -60,7 +64,7 @@ def _simulation_worker(out: Any, scenario: Scenario, world: World, seed: int,
                 t0 = time.perf_counter()
                 frame = simulation.step_frame()
                 wall_s += time.perf_counter() - t0
-                out.put(("frame", frame))
+                out.put(("frame", slots.pack(frame)))
             out.put(("end", WorkerEnd(simulation.failure, wall_s)))
         finally:
             simulation.close()
@@ -72,7 +76,8 @@ def _simulation_worker(out: Any, scenario: Scenario, world: World, seed: int,
             out.put(("error", (RuntimeError(f"{type(err).__name__}: {err}"), detail)))
     finally:
         out.close()
-        out.join_thread()  # every frame is flushed to the pipe before the process exits
+        out.join_thread()  # every message is flushed to the pipe before the process exits
+        slots.close()
 
 
 class SimulationWorker:
@@ -82,8 +87,12 @@ class SimulationWorker:
                  lookahead: int = 4) -> None:
         ctx = mp.get_context("spawn")
         self._queue = ctx.Queue(maxsize=lookahead)
+        n_slots = lookahead + 1  # the frames on the queue and the one being written
+        free_slots = ctx.Semaphore(n_slots)
+        self._slots = SlotReader(free_slots)
         # not a daemon, so that it may start the camera worker of SimulationConfig.render_process; stopped at exit
-        self._proc = ctx.Process(target=_simulation_worker, args=(self._queue, scenario, world, seed, cfg),
+        self._proc = ctx.Process(target=_simulation_worker,
+                                 args=(self._queue, free_slots, n_slots, scenario, world, seed, cfg),
                                  name="simulation")
         self._proc.start()
         atexit.register(self.close)
@@ -129,7 +138,7 @@ class SimulationWorker:
                 if kind == "end":
                     self.end = payload
                     return
-                yield payload
+                yield self._slots.unpack(payload)
         finally:
             self.close()
 
@@ -143,3 +152,4 @@ class SimulationWorker:
         self._proc.join(timeout=10)
         self._queue.close()
         self._queue.cancel_join_thread()
+        self._slots.close()

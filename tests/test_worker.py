@@ -1,14 +1,18 @@
 """sim.worker: the simulation in a spawned process gives the in-process frames, bit for bit; stopping it early
-leaves no process behind; its errors are raised here, as their own type."""
+leaves no process behind; its errors are raised here, as their own type. sim.frame_slots: objects cross in shared
+memory unchanged, in-band when too large, and the slots are gone after close."""
 
 from __future__ import annotations
 
 import dataclasses
+import threading
+from multiprocessing import shared_memory
 
 import numpy as np
 import pytest
 from synthetic_world import ensure_appearance, make_world
 
+from sim.frame_slots import InBand, Packed, SlotReader, SlotWriter
 from sim.scenario import load_scenario
 from sim.simulation import Simulation
 from sim.worker import SimulationWorker
@@ -57,3 +61,30 @@ def test_an_error_in_the_worker_is_raised_here(world):
     with pytest.raises(ValueError, match="route must be an"):
         worker.rig  # noqa: B018
     assert not worker._proc.is_alive()
+
+
+def test_frame_slots_carry_objects_unchanged_and_too_large_ones_in_band():
+    rng = np.random.default_rng(3)
+    free = threading.Semaphore(2)
+    writer, reader = SlotWriter(free, n_slots=2, headroom=1.5, min_slot_bytes=0), SlotReader(free)
+    sent = [{"points": rng.standard_normal((1000 + 10 * k, 3)), "ring": np.arange(7, dtype=np.uint16),
+             "image": rng.integers(0, 255, (40, 60, 3), dtype=np.uint8), "strided": np.arange(20.0)[::3], "k": k}
+            for k in range(5)]
+    sent.append({"points": rng.standard_normal((5000, 3))})  # larger than a slot (1.5 x the first object)
+    names = None
+    for obj in sent:
+        message = writer.pack(obj)
+        assert isinstance(message, InBand if obj is sent[-1] else Packed)
+        names = names or message.slot_names
+        got = reader.unpack(message)
+        assert got.keys() == obj.keys()
+        for key, value in obj.items():
+            if isinstance(value, np.ndarray):
+                assert got[key].dtype == value.dtype and np.array_equal(got[key], value)
+                assert got[key].flags.writeable and got[key].flags.aligned
+            else:
+                assert got[key] == value
+    writer.close()
+    reader.close()
+    with pytest.raises(FileNotFoundError):
+        shared_memory.SharedMemory(name=names[0])
