@@ -9,7 +9,9 @@ Prints one table (with the core count and load average, since this machine is sh
 - physics ms per simulated second (MuJoCo steps + drive controller, no sensors);
 - LiDAR ms per scan; the whole simulation's ms per frame and real-time factor with the default sensors;
 - the render time of one 640x480 camera near the start and near the far end of paper_10km (issue 2: they must
-  differ by less than 20 %, i.e. render cost does not grow with the route).
+  differ by less than 20 %, i.e. render cost does not grow with the route);
+- a frame's way to the localizer's process (sim.worker): CPU ms a frame on each side, pickled whole through a
+  multiprocessing queue and through sim.frame_slots' shared memory.
 Targets (issue 3): six cameras <= 120 ms together, whole simulation >= 1.0x real time.
 """
 
@@ -105,6 +107,7 @@ def bench_scene(scene_name: str, frames: int) -> list[tuple[str, str]]:
         )
     )
     rows.append(("real-time factor (sim s / wall s)  [target >= 1.0]", f"{sim.t_s / wall:.2f}"))
+    rows += bench_transfer([sim.step_frame() for _ in range(10)])
     sim.cameras.close()
     # the same with the cameras rendered in a worker process, alongside the LiDAR and physics
     from sim.simulation import SimulationConfig
@@ -125,6 +128,48 @@ def bench_scene(scene_name: str, frames: int) -> list[tuple[str, str]]:
         )
     )
     sim.cameras.close()
+    return rows
+
+
+def _receive(q, free, n: int, slots: bool, done) -> None:
+    """Child process of bench_transfer: take n frames, report its CPU seconds."""
+    from sim.frame_slots import SlotReader
+
+    reader = SlotReader(free)
+    c0 = time.process_time()
+    for _ in range(n):
+        message = q.get()
+        if slots:
+            reader.unpack(message)
+    done.put(time.process_time() - c0)
+    reader.close()
+
+
+def bench_transfer(frames: list) -> list[tuple[str, str]]:
+    """CPU ms a frame of sending and of receiving `frames` (repeated 5 times) through a spawned process's queue."""
+    import multiprocessing as mp
+    import pickle
+
+    from sim.frame_slots import SlotWriter
+
+    ctx = mp.get_context("spawn")
+    n = 5 * len(frames)
+    rows = [(f"frame to the localizer: {len(pickle.dumps(frames[0])) / 1e6:.1f} MB a frame", "")]
+    for slots in (False, True):
+        q, done, free = ctx.Queue(maxsize=4), ctx.Queue(), ctx.Semaphore(5)
+        p = ctx.Process(target=_receive, args=(q, free, n, slots, done))
+        p.start()
+        writer = SlotWriter(free, 5)
+        q.put(writer.pack(frames[0]) if slots else frames[0])  # the child has started and attached
+        c0 = time.process_time()
+        for f in frames[1:] + frames * 4:
+            q.put(writer.pack(f) if slots else f)
+        sender = time.process_time() - c0
+        receiver = done.get()
+        p.join()
+        writer.close()
+        rows.append((f"  {'shared-memory slots' if slots else 'pickled through the queue'}: CPU ms a frame "
+                     "(sender / receiver)", f"{sender / (n - 1) * 1e3:.1f} / {receiver / n * 1e3:.1f}"))
     return rows
 
 

@@ -5,8 +5,9 @@ a 64 KB pipe in ~80 pieces: measured on default (3 RGB cameras, 5.2 MB a frame, 
 frames put and got), 8.8 ms of CPU a frame on the sending side and 13.2 on the receiving one, a fifth of the
 simulation's frame budget. Here pickle protocol 5 splits a frame into a small header (its structure, ~1 KB) and its
 arrays' raw buffers (PEP 574); the writer copies the buffers into one of `n_slots` shared-memory slots (64-byte
-aligned) and sends the header, the slot and the buffers' spans through the queue; the reader copies the slot into
-memory of its own, frees the slot and unpickles the header over the copy: 1.3 and 3.0 ms. The objects that arrive
+aligned) and sends the header, the slot and the buffers' spans through the queue; the reader copies each buffer into
+memory of its own (one allocation each, as a pipe's pickle gives, so that an array a consumer keeps holds no more
+than itself), frees the slot and unpickles the header over the copies: 1.3 and 3.0 ms. The objects that arrive
 equal the ones sent, bit for bit.
 
 Slots are taken and freed in order, so a counting semaphore (`free`, made by the reader's process with n_slots) is
@@ -103,13 +104,12 @@ class SlotReader:
         for name in message.slot_names:
             if name not in self._slots:
                 self._slots[name] = shared_memory.SharedMemory(name=name)
-        end = max((o + n for o, n in message.spans), default=0)
-        slot = np.frombuffer(self._slots[message.slot_names[message.slot]].buf, dtype=np.uint8, count=end)
-        own = slot.copy()
+        slot = np.frombuffer(self._slots[message.slot_names[message.slot]].buf, dtype=np.uint8)
+        # one copy a buffer, as a pipe's pickle gives: an array kept from a frame keeps only its own memory
+        own = [slot[o:o + n].copy() for o, n in message.spans]
         del slot
         self._free.release()
-        view = memoryview(own)
-        return pickle.loads(message.head, buffers=[view[o:o + n] for o, n in message.spans])
+        return pickle.loads(message.head, buffers=own)
 
     def close(self) -> None:
         """Unmap and unlink every slot seen."""

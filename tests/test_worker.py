@@ -82,6 +82,11 @@ def test_frame_slots_carry_objects_unchanged_and_too_large_ones_in_band():
             if isinstance(value, np.ndarray):
                 assert got[key].dtype == value.dtype and np.array_equal(got[key], value)
                 assert got[key].flags.writeable and got[key].flags.aligned
+                root = got[key]
+                while isinstance(root.base, np.ndarray):
+                    root = root.base
+                # a kept array holds only its own memory (not a view of one block holding the whole object)
+                assert key == "strided" or (root.base is None and root.nbytes == value.nbytes)
             else:
                 assert got[key] == value
     writer.close()
