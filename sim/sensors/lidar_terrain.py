@@ -9,7 +9,7 @@ the terrain's maximum height (blocks of BOUND_BLOCK_CELLS cells, dilated by BOUN
 every point of the corridor the remaining beams' rays sweep): where that ray is above the bound all the way to the
 end of the walk, so is every higher beam (their rays lie above it at every abscissa), no remaining beam can meet
 the terrain and the walk stops. The result is what the whole walk gives, bit for bit: a beam whose ray never goes
-under the ground is never refined to a hit (tests/test_lidar.py checks this on tilted poses over a generated world).
+under the ground is never refined to a hit (tests/test_lidar.py checks this on tilted, moving poses over hills).
 """
 
 from __future__ import annotations
