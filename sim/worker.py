@@ -5,9 +5,9 @@ simulated ones, on a machine with a core to spare.
 seed and configuration: the same frames, bit for bit, as in this process) and steps it to its end, putting each
 frame into a bounded queue while this process localizes the frames before it. `frames()` yields them in order;
 the worker runs at most `lookahead` frames ahead (a frame is ~5 MB: camera images and the scan), their arrays in
-shared memory (sim.frame_slots: a fifth of the simulation's frame budget went into the pipe). An exception in
-the worker is raised here, as its own type where it pickles (SimulationError: the vehicle stuck), with the
-worker's traceback in the log. `close()` (or the end of the stream) stops the worker.
+shared memory (sim.frame_slots: pickled through the pipe, a frame cost ~22 ms of CPU across the two processes). An
+exception in the worker is raised here, as its own type where it pickles (SimulationError: the vehicle stuck), with
+the worker's traceback in the log. `close()` (or the end of the stream) stops the worker.
 
 Spawned, not forked: EGL contexts and torch's thread pools do not survive a fork (DESIGN.md).
 """
