@@ -109,8 +109,12 @@ def bench_scene(scene_name: str, frames: int) -> list[tuple[str, str]]:
     rows.append(("real-time factor (sim s / wall s)  [target >= 1.0]", f"{sim.t_s / wall:.2f}"))
     rows += bench_transfer([sim.step_frame() for _ in range(10)])
     sim.cameras.close()
-    # the same with the cameras rendered in a worker process, alongside the LiDAR and physics
-    from sim.simulation import SimulationConfig
+    return rows + _render_process_rows(sc, world, frames)
+
+
+def _render_process_rows(sc, world, frames: int) -> list[tuple[str, str]]:
+    """The whole simulation with the cameras rendered in a worker process, alongside the LiDAR and physics."""
+    from sim.simulation import Simulation, SimulationConfig
 
     sim = Simulation(sc, world=world, seed=0, cfg=SimulationConfig(render_process=True))
     for _ in range(3):
@@ -121,14 +125,9 @@ def bench_scene(scene_name: str, frames: int) -> list[tuple[str, str]]:
             break
         sim.step_frame()
     wall = time.perf_counter() - t
-    rows.append(
-        (
-            "  with render_process=True: ms per frame / real-time factor",
-            f"{wall / frames * 1e3:.0f} / {(sim.t_s - t_sim0) / wall:.2f}",
-        )
-    )
     sim.cameras.close()
-    return rows
+    return [("  with render_process=True: ms per frame / real-time factor",
+             f"{wall / frames * 1e3:.0f} / {(sim.t_s - t_sim0) / wall:.2f}")]
 
 
 def _receive(q, free, n: int, slots: bool, done) -> None:
