@@ -69,9 +69,9 @@ def _compare(poses: np.ndarray, prior_w: np.ndarray, ref: np.ndarray, fast: np.n
 
 
 def _summary(rows: list[dict]) -> dict:
-    a = {k: np.array([r[k] for r in rows], float) for k in rows[0]} if rows else {}
     if not rows:
         return {"updates": 0}
+    a = {k: np.array([r[k] for r in rows], float) for k in rows[0]}
     return {"updates": len(rows), "abs_diff_median": float(np.median(a["abs_diff_median"])),
             "abs_diff_max": float(a["abs_diff_max"].max()), "corr_median": float(np.nanmedian(a["corr"])),
             "shift_cm_median": float(np.median(a["shift_cm"])), "shift_cm_p95": float(np.percentile(a["shift_cm"], 95)),

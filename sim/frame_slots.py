@@ -1,9 +1,9 @@
 """Frames from one process to another through shared memory, not through a pipe.
 
 A frame is ~5 MB of arrays (three RGB images and a scan). Pickled whole through a `multiprocessing.Queue` it crosses
-a 64 KB pipe in ~80 pieces: measured on default (3 RGB cameras, 5.2 MB a frame, 2 cores, /work/probe-style: 50
-frames put and got), 8.8 ms of CPU a frame on the sending side and 13.2 on the receiving one, a fifth of the
-simulation's frame budget. Here pickle protocol 5 splits a frame into a small header (its structure, ~1 KB) and its
+a 64 KB pipe in ~80 pieces: measured on default (3 RGB cameras, 5.2 MB a frame, 2 cores, 50 frames put and got;
+`benchmarks/bench_sim.py` has the same rows), 8.8 ms of CPU a frame on the sending side and 13.2 on the receiving
+one. Here pickle protocol 5 splits a frame into a small header (its structure, ~1 KB) and its
 arrays' raw buffers (PEP 574); the writer copies the buffers into one of `n_slots` shared-memory slots (64-byte
 aligned) and sends the header, the slot and the buffers' spans through the queue; the reader copies each buffer into
 memory of its own (one allocation each, as a pipe's pickle gives, so that an array a consumer keeps holds no more
