@@ -42,12 +42,17 @@ class TerrainGrid(NamedTuple):
 
 
 @numba.njit(cache=True, inline="always")
-def bilinear_height(x, y, z, x_min, y_max, inv_m, h, w):
-    """Bilinear height at map (x, y); identical to World.height_at (edge-clamped)."""
+def grid_coords(x, y, x_min, y_max, inv_m, h, w):
+    """Map (x, y) as fractional (column, row) of the height grid's cell centres, edge-clamped."""
     c = (x - x_min) * inv_m - 0.5
     r = (y_max - y) * inv_m - 0.5
-    c = min(max(c, 0.0), w - 1.000001)
-    r = min(max(r, 0.0), h - 1.000001)
+    return min(max(c, 0.0), w - 1.000001), min(max(r, 0.0), h - 1.000001)
+
+
+@numba.njit(cache=True, inline="always")
+def bilinear_height(x, y, z, x_min, y_max, inv_m, h, w):
+    """Bilinear height at map (x, y); identical to World.height_at (edge-clamped)."""
+    c, r = grid_coords(x, y, x_min, y_max, inv_m, h, w)
     c0 = int(c)
     r0 = int(r)
     fc = c - c0
@@ -93,8 +98,7 @@ def no_bound() -> TerrainBound:
 @numba.njit(cache=True, inline="always")
 def bound_height(x, y, bound, x_min, y_max, inv_m, h, w):
     """The bound at map (x, y): its block's zmax (the block of the cell bilinear_height would use)."""
-    c = min(max((x - x_min) * inv_m - 0.5, 0.0), w - 1.000001)
-    r = min(max((y_max - y) * inv_m - 0.5, 0.0), h - 1.000001)
+    c, r = grid_coords(x, y, x_min, y_max, inv_m, h, w)
     zmax = bound.zmax
     return zmax[min(int(r) // bound.block, zmax.shape[0] - 1), min(int(c) // bound.block, zmax.shape[1] - 1)]
 
