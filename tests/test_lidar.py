@@ -65,6 +65,14 @@ def column_poses(world: World, C: int, speed_m_s: float = 0.0, yaw_rate: float =
     return T, t + 5.0
 
 
+def roll_pitch(roll_deg: float, pitch_deg: float) -> np.ndarray:
+    """(3,3) rotation Rx(roll) @ Ry(pitch): a vehicle's tilt."""
+    roll, pitch = np.deg2rad(roll_deg), np.deg2rad(pitch_deg)
+    Rx = np.array([[1, 0, 0], [0, np.cos(roll), -np.sin(roll)], [0, np.sin(roll), np.cos(roll)]])
+    Ry = np.array([[np.cos(pitch), 0, np.sin(pitch)], [0, 1, 0], [-np.sin(pitch), 0, np.cos(pitch)]])
+    return Rx @ Ry
+
+
 def to_map(scan, T_cols: np.ndarray, t_cols: np.ndarray) -> np.ndarray:
     """Transform each point with its own column's pose (found from its timestamp)."""
     j = np.searchsorted(t_cols, scan.t_point_s)
@@ -112,10 +120,8 @@ def test_tilted_lidar_on_a_rolling_pitching_vehicle_still_lies_on_the_ground():
     w = synthetic_world()
     s = LidarSensor(w, CFG, np.eye(4))
     T, t = column_poses(w, CFG.azimuth_steps, speed_m_s=4.0, yaw_rate=0.3)
-    roll, pitch = np.deg2rad(9.0), np.deg2rad(-6.0)
-    Rx = np.array([[1, 0, 0], [0, np.cos(roll), -np.sin(roll)], [0, np.sin(roll), np.cos(roll)]])
-    Ry = np.array([[np.cos(pitch), 0, np.sin(pitch)], [0, 1, 0], [-np.sin(pitch), 0, np.cos(pitch)]])
-    T[:, :3, :3] = T[:, :3, :3] @ Rx @ Ry
+    tilt = roll_pitch(9.0, -6.0)
+    T[:, :3, :3] = T[:, :3, :3] @ tilt
     scan = LidarSensor(w, CFG.model_copy(update={"range_noise_std_m": 0.0}), np.eye(4)).scan(
         T, t, np.random.default_rng(0))
     p = to_map(scan, T, t)
@@ -327,10 +333,8 @@ def test_fast_object_pass_matches_the_per_ray_reference_exactly():
     cfg = LidarConfig(beams=64, azimuth_steps=512)
     s = LidarSensor(w, cfg, np.eye(4))
     T, _ = column_poses(w, cfg.azimuth_steps, speed_m_s=6.0, yaw_rate=0.4)
-    roll, pitch = np.deg2rad(7.0), np.deg2rad(4.0)
-    Rx = np.array([[1, 0, 0], [0, np.cos(roll), -np.sin(roll)], [0, np.sin(roll), np.cos(roll)]])
-    Ry = np.array([[np.cos(pitch), 0, np.sin(pitch)], [0, 1, 0], [-np.sin(pitch), 0, np.cos(pitch)]])
-    for TT in (T, T @ np.block([[Rx @ Ry, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]])):
+    tilt = roll_pitch(7.0, 4.0)
+    for TT in (T, T @ np.block([[tilt, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]])):
         r1, k1, o1 = s.cast(TT, foliage_seed=9)
         r2, k2, o2 = reference_cast(s, TT, foliage_seed=9)
         assert {HIT_TRUNK, HIT_FOLIAGE, HIT_ROCK} <= set(np.unique(k1).tolist())
@@ -346,12 +350,10 @@ def test_the_terrain_walk_ends_early_without_changing_a_return():
     cfg = LidarConfig(beams=64, azimuth_steps=512, ground_vegetation=False)
     s = LidarSensor(w, cfg, np.eye(4))
     T, t = column_poses(w, cfg.azimuth_steps, speed_m_s=6.0, yaw_rate=0.4)
-    roll, pitch = np.deg2rad(4.0), np.deg2rad(-3.0)
-    Rx = np.array([[1, 0, 0], [0, np.cos(roll), -np.sin(roll)], [0, np.sin(roll), np.cos(roll)]])
-    Ry = np.array([[np.cos(pitch), 0, np.sin(pitch)], [0, 1, 0], [-np.sin(pitch), 0, np.cos(pitch)]])
+    tilt = roll_pitch(4.0, -3.0)
     bound = s._terrain_bound
     whole = []
-    for TT in (T, T @ np.block([[Rx @ Ry, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]])):
+    for TT in (T, T @ np.block([[tilt, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]])):
         r1, k1, _ = s.cast(TT, t_cols_s=t)
         s._terrain_bound = no_bound()
         whole.append(s.cast(TT, t_cols_s=t))
