@@ -13,7 +13,8 @@ thresholds can be chosen offline on recorded evidence (the results' `estimate_he
    `HealthStateMachine` adds hysteresis: a worse level is taken at once; DEGRADED clears to OK after
    `clear_s` of OK evidence; LOST stays LOST until the evidence has been OK for `recover_s`; DEGRADED evidence
    over `lost_after_degraded_m` of driving without a break is LOST (the filter coasts on the odometry, whose
-   drift grows with distance, not with time).
+   drift grows with distance, not with time; a metre the odometry itself calls not OK counts
+   `degraded_odom_distance_factor` metres).
 """
 
 from __future__ import annotations
@@ -109,6 +110,12 @@ class HealthConfig(Config):
     # default route's ATE), past the 5 m that "lost" means. Derived from the drift band, not chosen on runs; it
     # replaces a 6 s timer (chosen on runs) that called 44 % of a clean summer drive LOST (session 8)
     lost_after_degraded_m: float | None = Field(300.0, gt=0.0)
+    # a metre driven on frames the odometry itself calls not OK (a half-blocked scan, no IMU samples, a rejected
+    # ICP) counts this many metres towards lost_after_degraded_m: the odometry states those increments with this
+    # many times its nominal std (OdometryConfig.degraded_sigma_factor), so it may drift this many times faster,
+    # and the 3 m allowance above comes after 300 / 5 = 60 m. Derived from the odometry's stated std, not chosen
+    # on runs
+    degraded_odom_distance_factor: float = Field(5.0, ge=1.0)
 
 
 @dataclass(frozen=True)
@@ -138,6 +145,9 @@ class HealthEvidence:
     curvature_xy_per_m2: float = math.nan
     curvature_yy_per_m2: float = math.nan
     odom_distance_m: float = math.nan  # the odometry's path length since the start (m; NaN: no odometry yet)
+    # the same, each metre of a frame the odometry called not OK counted degraded_odom_distance_factor times: the
+    # drift the odometry may have gathered, in metres of healthy driving (lost_after_degraded_m reads this)
+    drift_distance_m: float = math.nan
     # the wide check (simimap.wide_check): the best far place's window-mean NCC less the best near place's, and
     # the far place's map-frame offset from the estimate (m); NaN: no check this window
     wide_gain: float = math.nan
@@ -252,6 +262,7 @@ class EvidenceTracker:
         self._t_odom_fault_s = -math.inf
         self._odom_last: Pose2 | None = None
         self._odom_distance_m = math.nan
+        self._drift_distance_m = math.nan
 
     def add_match(self, t_s: float, m: MatchEvidence) -> None:
         """Record an image update's evidence at t_s."""
@@ -313,10 +324,12 @@ class EvidenceTracker:
         disagree = excess = math.nan
         if odom_pose is not None:
             if self._odom_last is None:
-                self._odom_distance_m = 0.0
+                self._odom_distance_m = self._drift_distance_m = 0.0
             else:
-                self._odom_distance_m += math.hypot(odom_pose.x_m - self._odom_last.x_m,
-                                                    odom_pose.y_m - self._odom_last.y_m)
+                step_m = math.hypot(odom_pose.x_m - self._odom_last.x_m, odom_pose.y_m - self._odom_last.y_m)
+                self._odom_distance_m += step_m
+                self._drift_distance_m += step_m * (1.0 if odom_health is Health.OK
+                                                    else cfg.degraded_odom_distance_factor)
             self._odom_last = odom_pose
             allow = stated_std_m if cfg.odom_spread_source == "stated" and math.isfinite(stated_std_m) else std
             self._motion.append((float(t_s), pose, odom_pose, allow))
@@ -333,7 +346,7 @@ class EvidenceTracker:
             path_corr_m=float(sorted(v for _, v in self._corr)[-2]) if len(self._corr) >= 2 else 0.0,
             since_odom_fault_s=float(t_s) - self._t_odom_fault_s, frame_gap_s=gap, route_distance_m=w["route"],
             curvature_xx_per_m2=curvature[0], curvature_xy_per_m2=curvature[1], curvature_yy_per_m2=curvature[2],
-            odom_distance_m=self._odom_distance_m, wide_gain=wide[0], wide_dx_m=wide[1], wide_dy_m=wide[2],
+            odom_distance_m=self._odom_distance_m, drift_distance_m=self._drift_distance_m, wide_gain=wide[0], wide_dx_m=wide[1], wide_dy_m=wide[2],
         )
 
 
@@ -405,14 +418,15 @@ class HealthStateMachine:
         self._ok_since_s: float | None = None
         self._bad_since_m: float | None = None
 
-    def step(self, t_s: float, raw: Health, odom_distance_m: float = math.nan) -> Health:
-        """The health at t_s given this frame's raw level and the odometry's path length so far."""
+    def step(self, t_s: float, raw: Health, drift_distance_m: float = math.nan) -> Health:
+        """The health at t_s given this frame's raw level and the odometry's drift distance so far
+        (`HealthEvidence.drift_distance_m`)."""
         if raw is not Health.OK:
             self._ok_since_s = None
             if self._bad_since_m is None:
-                self._bad_since_m = odom_distance_m
+                self._bad_since_m = drift_distance_m
             limit = self.cfg.lost_after_degraded_m
-            if limit is not None and odom_distance_m - self._bad_since_m >= limit:  # NaN (no odometry): never
+            if limit is not None and drift_distance_m - self._bad_since_m >= limit:  # NaN (no odometry): never
                 raw = Health.LOST
             if _RANK[raw] > _RANK[self.state]:
                 self.state = raw
@@ -432,4 +446,4 @@ def classify(evidence: list[HealthEvidence], cfg: HealthConfig, limits: SpreadLi
     """The health sequence a run with this evidence gets (the same rules and hysteresis the method runs; for
     choosing thresholds offline on recorded evidence)."""
     machine = HealthStateMachine(cfg)
-    return [machine.step(ev.t_s, raw_health(ev, cfg, limits)[0], ev.odom_distance_m) for ev in evidence]
+    return [machine.step(ev.t_s, raw_health(ev, cfg, limits)[0], ev.drift_distance_m) for ev in evidence]

@@ -209,7 +209,7 @@ class _MatchingMethod:
                                          self._wide.gain(frame.t_s))
             limits = SpreadLimits(self.pf_cfg.degraded_std_m, self.pf_cfg.lost_std_m, self.cfg.lost_after_s)
             raw, reason = health_rules(ev, self.cfg.health, limits)
-            health = self._health.step(frame.t_s, raw, ev.odom_distance_m)
+            health = self._health.step(frame.t_s, raw, ev.drift_distance_m)
         self._raw_health = raw
         if self._odom_pose is not None:
             self._dead_reckoning.update(frame.t_s, pose, self._odom_pose, health is Health.OK)

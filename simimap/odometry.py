@@ -48,7 +48,7 @@ from simimap.deskew import Motion
 from simimap.imu import GravityFilter, integrate_imu, last_rate_base, mean_accel_base, tilt_from_accel
 from simimap.lie import orthonormalize, se3, se3_inverse, so3_exp, so3_log, so3_rotate
 from simimap.normals import horizontal_information
-from simimap.scan import checked_scan, in_range_to_base
+from simimap.scan import azimuth_coverage, checked_scan, in_range_to_base
 from simimap.types import Frame, Health, ImuSamples, OdometryOutput, Pose2, SensorRig, pose2_from_matrix
 
 log = logging.getLogger(__name__)
@@ -77,6 +77,15 @@ class OdometryConfig(Config):
     max_iterations: int = Field(8, ge=1)  # ICP iterations (kiss-icp's default 500; it stops on convergence)
     source_voxel_factor: float = Field(4.0, ge=0.5, le=8.0)  # registration points: voxel x this (kiss: 1.5)
     min_points: int = Field(300, ge=10)  # fewer finite points than this: the scan is unusable
+    # Field of view check: the deskewed scan's map voxels (half the map voxel) split into azimuth_bins sectors;
+    # a sector with fewer than azimuth_min_points of them is blind (mud or a hand over the window, a failed
+    # laser block). With fewer than min_azimuth_coverage of the sectors seeing, the scan is registered but the
+    # frame is DEGRADED: ICP on part of the field of view drifts where the missing part held the constraint,
+    # with no sign of it in the fit. On the default route the emptiest 10 deg sector of a scan held 16 voxels at
+    # least, 113 on the median (every 5th frame of a recorded drive, 18k voxels a scan)
+    azimuth_bins: int = Field(36, ge=4, le=720)
+    azimuth_min_points: int = Field(8, ge=1)
+    min_azimuth_coverage: float = Field(0.75, ge=0.0, le=1.0)
     # re-deskew a scan with the velocity ICP measured only if that moves its points by more than this (the
     # velocity change times the scan's span); below it the map would not see the difference
     redeskew_tolerance_m: float = Field(0.02, ge=0.0)
@@ -238,11 +247,18 @@ class LidarInertialOdometry:
         T_prev = self._T.copy()
         pred = self._predict(frame, scan, t)
         T_new, info_xy, icp_ok = pred.T_reg_base, None, False
+        if len(frame.imu) == 0:
+            log.info("frame %d: no IMU samples: the rotation is predicted from the last rate", frame.index)
+            health = Health.DEGRADED
         if scan is None:
             log.info("frame %d: no usable scan: predicting with the IMU", frame.index)
             health = Health.DEGRADED
         else:
             down = self._deskew(scan, pred.motion)
+            coverage = azimuth_coverage(down, self.cfg.azimuth_bins, self.cfg.azimuth_min_points)
+            if coverage < self.cfg.min_azimuth_coverage:
+                log.info("frame %d: the scan sees %.0f %% of its azimuth", frame.index, 100 * coverage)
+                health = Health.DEGRADED
             T_icp, source = self._register(down, pred.T_reg_base)
             if self._gate(pred.T_reg_base, T_icp, dt, frame.index):
                 T_new, info_xy = self._fuse(pred.T_reg_base, T_icp, dt, source, down)

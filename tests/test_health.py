@@ -188,6 +188,25 @@ def test_tracker_measures_frame_gaps_and_odometry_faults():
     assert c.since_odom_fault_s == pytest.approx(0.1)
 
 
+def test_a_metre_on_a_faulty_odometry_counts_as_factor_metres_towards_lost():
+    """The odometry drives east at 5 m/s; from 2 s on it calls every frame DEGRADED: its drift distance grows
+    degraded_odom_distance_factor times as fast as its path, and the state machine reads the drift distance."""
+    cfg = HealthConfig(lost_after_degraded_m=50.0, degraded_odom_distance_factor=5.0)
+    tr = EvidenceTracker(cfg)
+    cov = np.eye(3) * 0.01
+    out = [tr.evidence(0.1 * i, Pose2(0.5 * i, 0.0, 0.0), cov, Pose2(0.5 * i, 0.0, 0.0), 0.0,
+                       odom_health=Health.OK if i < 20 else Health.DEGRADED) for i in range(60)]
+    assert out[20].odom_distance_m == pytest.approx(10.0) and out[20].drift_distance_m == pytest.approx(12.0)
+    assert out[-1].odom_distance_m == pytest.approx(29.5)
+    assert out[-1].drift_distance_m == pytest.approx(9.5 + 5.0 * 20.0)
+    states = classify(out, cfg, LIMITS)  # odom_fault makes every frame from 2 s DEGRADED
+    lost = states.index(Health.LOST)
+    assert set(states[20:lost]) == {Health.DEGRADED}
+    assert out[lost].drift_distance_m - out[20].drift_distance_m >= 50.0
+    assert out[lost - 1].drift_distance_m - out[20].drift_distance_m < 50.0
+    assert out[lost].odom_distance_m - out[20].odom_distance_m == pytest.approx(10.0)  # 50 m / 5
+
+
 def test_tracker_windows_the_match_evidence():
     tr = EvidenceTracker(HealthConfig(match_window_s=1.0))
     cov = np.eye(3) * 0.01

@@ -15,7 +15,7 @@ import pytest
 from simimap.imu import GRAVITY_M_S2, integrate_imu, tilt_from_accel
 from simimap.lie import so3_log
 from simimap.odometry import LidarInertialOdometry, OdometryConfig
-from simimap.scan import checked_scan
+from simimap.scan import azimuth_coverage, checked_scan
 from simimap.types import (
     Frame,
     Health,
@@ -344,6 +344,33 @@ def test_bad_frames_degrade_not_crash(drive: SyntheticDrive, mode: str) -> None:
     flat = np.full(len(s12.t_point_s), s12.t_s)
     out = odo.update(_bad(frames[12], scan=LidarScan(s12.t_s, s12.points_lidar_m, flat, s12.ring)))
     assert np.all(np.isfinite(out.T_odom_base))
+
+
+def test_a_half_blind_scan_or_a_frame_without_imu_samples_is_degraded(drive: SyntheticDrive) -> None:
+    """The odometry's own evidence of a fault it cannot see in the fit: the front half of the window blocked
+    (every return ahead gone; the rear half still registers) and a frame whose IMU samples are missing."""
+    odo = LidarInertialOdometry(drive.rig, OdometryConfig())
+    frames = [drive.frame(k) for k in range(10)]
+    for f in frames[:5]:
+        assert odo.update(f).health is Health.OK
+    for f in frames[5:8]:
+        s = f.scan
+        rear = s.points_lidar_m[:, 0] < 0.0
+        out = odo.update(_bad(f, scan=LidarScan(s.t_s, s.points_lidar_m[rear], s.t_point_s[rear], s.ring[rear])))
+        assert out.health is Health.DEGRADED
+        assert np.all(np.isfinite(out.T_odom_base))
+    assert odo.update(frames[8]).health is Health.OK
+    assert odo.update(_bad(frames[9], imu=ImuSamples.empty())).health is Health.DEGRADED
+
+
+def test_azimuth_coverage_counts_the_sectors_that_see() -> None:
+    az = np.deg2rad(np.arange(-179.5, 180.0, 1.0))  # one point a degree all around
+    ring = np.stack([np.cos(az), np.sin(az), np.zeros_like(az)], axis=1)
+    assert azimuth_coverage(ring, 36, 10) == 1.0
+    assert azimuth_coverage(ring, 36, 11) == 0.0  # 10 points a 10 deg sector
+    assert azimuth_coverage(ring[ring[:, 0] < 0.0], 36, 10) == 0.5
+    assert azimuth_coverage(ring[:90], 36, 10) == 0.25  # the first quarter turn, from -180 deg
+    assert azimuth_coverage(np.zeros((0, 3)), 36, 1) == 0.0
 
 
 def test_partly_invalid_scan_keeps_the_valid_points(drive: SyntheticDrive) -> None:
