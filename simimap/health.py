@@ -346,7 +346,8 @@ class EvidenceTracker:
             path_corr_m=float(sorted(v for _, v in self._corr)[-2]) if len(self._corr) >= 2 else 0.0,
             since_odom_fault_s=float(t_s) - self._t_odom_fault_s, frame_gap_s=gap, route_distance_m=w["route"],
             curvature_xx_per_m2=curvature[0], curvature_xy_per_m2=curvature[1], curvature_yy_per_m2=curvature[2],
-            odom_distance_m=self._odom_distance_m, drift_distance_m=self._drift_distance_m, wide_gain=wide[0], wide_dx_m=wide[1], wide_dy_m=wide[2],
+            odom_distance_m=self._odom_distance_m, drift_distance_m=self._drift_distance_m,
+            wide_gain=wide[0], wide_dx_m=wide[1], wide_dy_m=wide[2],
         )
 
 
