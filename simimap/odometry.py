@@ -24,7 +24,9 @@ threshold, robust point-to-point ICP) and the IMU. One frame (`_update_lio`) is 
 
 Output per LiDAR frame (`OdometryOutput`): 3D pose `T_odom_base`, planar increment `delta` (in the previous base
 frame) with covariance, and health. A bad frame (no scan, too few finite points, a gap in time, ICP rejected)
-never raises: it is DEGRADED and the pose is predicted with the IMU and the last velocity. `mode="kiss"` runs
+never raises: it is DEGRADED and the pose is predicted with the IMU and the last velocity. A frame whose scan
+sees under `min_azimuth_coverage` of its azimuth, or that has no IMU samples, is registered as usual but DEGRADED
+(with the inflated covariance): the fit cannot show what the missing data would have constrained. `mode="kiss"` runs
 kiss-icp alone (its own constant-velocity deskew, no IMU), for the benchmark. The only module importing kiss_icp.
 """
 
