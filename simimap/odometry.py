@@ -32,6 +32,7 @@ kiss-icp alone (its own constant-velocity deskew, no IMU), for the benchmark. Th
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 from typing import Literal
@@ -85,6 +86,12 @@ class OdometryConfig(Config):
     # frame is DEGRADED: ICP on part of the field of view drifts where the missing part held the constraint,
     # with no sign of it in the fit. On the default route the emptiest 10 deg sector of a scan held 16 voxels at
     # least, 113 on the median (every 5th frame of a recorded drive, 18k voxels a scan)
+    # IMU shock check: the frame's mean gyro rate departs from the previous frame's last rate by more than a
+    # vehicle's dynamics allow (this angle over one nominal frame period): a shock or a glitch, not motion. The
+    # frame's IMU samples are set aside (gyro and accelerometer alike: the constant-rate prediction is used) and
+    # the frame is DEGRADED. A UGV's angular acceleration keeps this under 1 deg: on the default route (field
+    # profile, vibration from the rough heightfield) at most 0.64 deg over 2035 frames, 0.50 at p99
+    max_gyro_excess_deg: float = Field(3.0, gt=0.0)
     azimuth_bins: int = Field(36, ge=4, le=720)
     azimuth_min_points: int = Field(8, ge=1)
     min_azimuth_coverage: float = Field(0.75, ge=0.0, le=1.0)
@@ -239,6 +246,8 @@ class LidarInertialOdometry:
         """One frame, shaped like kiss-icp's `register_frame`: predict, deskew, register, gate, fuse, map."""
         t = float(frame.t_s)
         scan = self._usable_points(frame)
+        if self._frames >= 2 and self._imu_shock(frame):  # from the third frame: a last rate is known
+            frame = dataclasses.replace(frame, imu=ImuSamples.empty())  # DEGRADED below: no IMU samples
         f_mean = mean_accel_base(frame.imu, self._R_base_imu)
         if self._t_last is None:
             return self._first_frame(frame, scan, f_mean)
@@ -272,6 +281,21 @@ class LidarInertialOdometry:
             self._map(down, T_new, replace_first=icp_ok and self._frames == 1)
         self._advance(T_new, pred, icp_ok, t)
         return self._output(t, T_prev, health, info_xy)
+
+    def _imu_shock(self, frame: Frame) -> bool:
+        """Whether the frame's mean gyro rate departs from the previous frame's last rate by more than
+        `max_gyro_excess_deg` over a nominal period (see the config; warned)."""
+        g = np.asarray(frame.imu.gyro_rad_s, dtype=np.float64)
+        g = g[np.all(np.isfinite(g), axis=1)] if len(g) else g
+        if not len(g):
+            return False
+        mean_base = self._R_base_imu @ g.mean(axis=0) - self._gyro_bias
+        excess_deg = float(np.degrees(np.linalg.norm(mean_base - self._omega_base) * self._period_s))
+        if excess_deg <= self.cfg.max_gyro_excess_deg:
+            return False
+        log.warning("frame %d: the gyro departs %.1f deg from the last rate in one period (a shock): its IMU "
+                    "samples are set aside", frame.index, excess_deg)
+        return True
 
     def _interval_health(self, frame: Frame) -> Health | None:
         """The time since the previous frame: None if the frame is not after it (to be ignored), DEGRADED

@@ -363,6 +363,28 @@ def test_a_half_blind_scan_or_a_frame_without_imu_samples_is_degraded(drive: Syn
     assert odo.update(_bad(frames[9], imu=ImuSamples.empty())).health is Health.DEGRADED
 
 
+def test_an_imu_shock_is_set_aside_not_integrated(drive: SyntheticDrive) -> None:
+    """50 ms of 4 rad/s and 60 m/s^2 on top of the true IMU (a shock, issue 16's imu_spike): integrated, it turned
+    the prediction ~11 deg and the ICP, 8 iterations from there, kept most of it (10.8 deg, reported OK). The
+    shock check sets the frame's samples aside: DEGRADED, and the heading stays within a tenth of a degree."""
+    frames = [drive.frame(k) for k in range(25)]
+    imu = frames[8].imu
+    gyro, accel = np.array(imu.gyro_rad_s, float), np.array(imu.accel_m_s2, float)
+    shock = slice(len(gyro) // 4, len(gyro) // 4 + len(gyro) // 2)
+    gyro[shock] += 4.0 * np.array([0.3, 0.2, 0.93]) / np.linalg.norm([0.3, 0.2, 0.93])
+    accel[shock] += 60.0 * np.array([0.0, 0.6, 0.8])
+    frames[8] = _bad(frames[8], imu=ImuSamples(imu.t_s, gyro, accel))
+    rel = pose2_from_matrix(frames[0].truth.T_map_base).between(pose2_from_matrix(frames[-1].truth.T_map_base))
+    yaw_err_deg = {}
+    for name, cfg in (("checked", OdometryConfig()), ("unchecked", OdometryConfig(max_gyro_excess_deg=1e3))):
+        odo = LidarInertialOdometry(drive.rig, cfg)
+        outs = [odo.update(f) for f in frames]
+        yaw_err_deg[name] = np.degrees(abs(pose2_from_matrix(outs[-1].T_odom_base).yaw_rad - rel.yaw_rad))
+        assert [o.health for o in outs].count(Health.DEGRADED) == (1 if name == "checked" else 0)
+    assert outs[8].health is Health.OK and yaw_err_deg["unchecked"] > 5.0  # the failure the check prevents
+    assert yaw_err_deg["checked"] < 0.1
+
+
 def test_azimuth_coverage_counts_the_sectors_that_see() -> None:
     az = np.deg2rad(np.arange(-179.5, 180.0, 1.0))  # one point a degree all around
     ring = np.stack([np.cos(az), np.sin(az), np.zeros_like(az)], axis=1)
