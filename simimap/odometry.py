@@ -86,12 +86,14 @@ class OdometryConfig(Config):
     # frame is DEGRADED: ICP on part of the field of view drifts where the missing part held the constraint,
     # with no sign of it in the fit. On the default route the emptiest 10 deg sector of a scan held 16 voxels at
     # least, 113 on the median (every 5th frame of a recorded drive, 18k voxels a scan)
-    # IMU shock check: the frame's mean gyro rate departs from the previous frame's last rate by more than a
-    # vehicle's dynamics allow (this angle over one nominal frame period): a shock or a glitch, not motion. The
-    # frame's IMU samples are set aside (gyro and accelerometer alike: the constant-rate prediction is used) and
-    # the frame is DEGRADED. A UGV's angular acceleration keeps this under 1 deg: on the default route (field
-    # profile, vibration from the rough heightfield) at most 0.64 deg over 2035 frames, 0.50 at p99
-    max_gyro_excess_deg: float = Field(3.0, gt=0.0)
+    # IMU shock check: a gyro sample departing from the odometry's own rate (the last frame's pose increment,
+    # gyro and ICP fused) by more than a vehicle's dynamics allow is a shock or a glitch, not motion: it is set
+    # aside with its accelerometer sample (the rotation over its interval comes from the next good sample, or
+    # the odometry's rate) and the frame is DEGRADED. The reference is the pose increment, not the last raw
+    # sample, which a shock starting at a frame's end would corrupt. On the default route (field profile,
+    # vibration from the rough heightfield) a sample departs from the previous frame's mean rate by 0.30 rad/s
+    # at most over 2035 frames (0.21 at p99); 1.5 rad/s within 0.1 s is beyond a UGV's angular acceleration
+    max_gyro_jump_rad_s: float = Field(1.5, gt=0.0)
     azimuth_bins: int = Field(36, ge=4, le=720)
     azimuth_min_points: int = Field(8, ge=1)
     min_azimuth_coverage: float = Field(0.75, ge=0.0, le=1.0)
@@ -183,6 +185,7 @@ class LidarInertialOdometry:
         self._v_reg = np.zeros(3)  # velocity in the registration frame, m/s
         self._v_valid = False  # _v_reg measured (not the initial zero)
         self._omega_base = np.zeros(3)
+        self._omega_odom_base = np.zeros(3)  # the last pose increment's rate (base frame, rad/s)
         self._gyro_bias = np.zeros(3)
         self._frames = 0
         self.last_deskewed_base_m: np.ndarray | None = None  # (N,3) last scan in the base frame at its stamp
@@ -246,8 +249,12 @@ class LidarInertialOdometry:
         """One frame, shaped like kiss-icp's `register_frame`: predict, deskew, register, gate, fuse, map."""
         t = float(frame.t_s)
         scan = self._usable_points(frame)
-        if self._frames >= 2 and self._imu_shock(frame):  # from the third frame: a last rate is known
-            frame = dataclasses.replace(frame, imu=ImuSamples.empty())  # DEGRADED below: no IMU samples
+        shocked = self._frames >= 2 and self._shocked_samples(frame)  # from the third frame: an increment is known
+        if shocked is not False:
+            keep = ~shocked
+            frame = dataclasses.replace(frame, imu=ImuSamples(frame.imu.t_s[keep], frame.imu.gyro_rad_s[keep],
+                                                              frame.imu.accel_m_s2[keep]))
+            self._omega_base = self._omega_odom_base.copy()  # integrate_imu holds it where no sample is left
         f_mean = mean_accel_base(frame.imu, self._R_base_imu)
         if self._t_last is None:
             return self._first_frame(frame, scan, f_mean)
@@ -258,8 +265,9 @@ class LidarInertialOdometry:
         T_prev = self._T.copy()
         pred = self._predict(frame, scan, t)
         T_new, info_xy, icp_ok = pred.T_reg_base, None, False
-        if len(frame.imu) == 0:
-            log.info("frame %d: no IMU samples: the rotation is predicted from the last rate", frame.index)
+        if len(frame.imu) == 0 or shocked is not False:
+            log.info("frame %d: IMU samples missing or set aside: the rotation is predicted from the last rate",
+                     frame.index)
             health = Health.DEGRADED
         if scan is None:
             log.info("frame %d: no usable scan: predicting with the IMU", frame.index)
@@ -282,20 +290,19 @@ class LidarInertialOdometry:
         self._advance(T_new, pred, icp_ok, t)
         return self._output(t, T_prev, health, info_xy)
 
-    def _imu_shock(self, frame: Frame) -> bool:
-        """Whether the frame's mean gyro rate departs from the previous frame's last rate by more than
-        `max_gyro_excess_deg` over a nominal period (see the config; warned)."""
+    def _shocked_samples(self, frame: Frame) -> np.ndarray | bool:
+        """(M,) bool of the frame's IMU samples whose gyro rate departs from the odometry's rate (the last pose
+        increment) by more than `max_gyro_jump_rad_s` (see the config; warned), or False when none does."""
         g = np.asarray(frame.imu.gyro_rad_s, dtype=np.float64)
-        g = g[np.all(np.isfinite(g), axis=1)] if len(g) else g
         if not len(g):
             return False
-        mean_base = self._R_base_imu @ g.mean(axis=0) - self._gyro_bias
-        excess_deg = float(np.degrees(np.linalg.norm(mean_base - self._omega_base) * self._period_s))
-        if excess_deg <= self.cfg.max_gyro_excess_deg:
+        jump = np.linalg.norm(g @ self._R_base_imu.T - self._gyro_bias - self._omega_odom_base, axis=1)
+        shocked = jump > self.cfg.max_gyro_jump_rad_s  # NaN samples compare False: integrate_imu drops them
+        if not shocked.any():
             return False
-        log.warning("frame %d: the gyro departs %.1f deg from the last rate in one period (a shock): its IMU "
-                    "samples are set aside", frame.index, excess_deg)
-        return True
+        log.warning("frame %d: %d IMU samples depart up to %.1f rad/s from the odometry's rate (a shock): set "
+                    "aside", frame.index, int(shocked.sum()), float(np.nanmax(jump)))
+        return shocked
 
     def _interval_health(self, frame: Frame) -> Health | None:
         """The time since the previous frame: None if the frame is not after it (to be ignored), DEGRADED
@@ -474,6 +481,7 @@ class LidarInertialOdometry:
     def _advance(self, T_new: np.ndarray, pred: _Prediction, icp_ok: bool, t: float) -> None:
         """Keep the frame's pose (re-orthonormalized against round-off) and velocity for the next frame."""
         T_new[:3, :3] = orthonormalize(T_new[:3, :3])
+        self._omega_odom_base = so3_log(self._T[:3, :3].T @ T_new[:3, :3]) / (t - self._t_last)  # base, rad/s
         self._T = T_new
         if icp_ok:
             self._v_base = T_new[:3, :3].T @ self._v_reg

@@ -363,25 +363,40 @@ def test_a_half_blind_scan_or_a_frame_without_imu_samples_is_degraded(drive: Syn
     assert odo.update(_bad(frames[9], imu=ImuSamples.empty())).health is Health.DEGRADED
 
 
-def test_an_imu_shock_is_set_aside_not_integrated(drive: SyntheticDrive) -> None:
-    """50 ms of 4 rad/s and 60 m/s^2 on top of the true IMU (a shock, issue 16's imu_spike): integrated, it turned
-    the prediction ~11 deg and the ICP, 8 iterations from there, kept most of it (10.8 deg, reported OK). The
-    shock check sets the frame's samples aside: DEGRADED, and the heading stays within a tenth of a degree."""
-    frames = [drive.frame(k) for k in range(25)]
-    imu = frames[8].imu
+def _shocked(frame: Frame, samples: slice) -> Frame:
+    """The frame with 4 rad/s and 60 m/s^2 added to its IMU samples in `samples` (a shock, issue 16's imu_spike)."""
+    imu = frame.imu
     gyro, accel = np.array(imu.gyro_rad_s, float), np.array(imu.accel_m_s2, float)
-    shock = slice(len(gyro) // 4, len(gyro) // 4 + len(gyro) // 2)
-    gyro[shock] += 4.0 * np.array([0.3, 0.2, 0.93]) / np.linalg.norm([0.3, 0.2, 0.93])
-    accel[shock] += 60.0 * np.array([0.0, 0.6, 0.8])
-    frames[8] = _bad(frames[8], imu=ImuSamples(imu.t_s, gyro, accel))
+    gyro[samples] += 4.0 * np.array([0.3, 0.2, 0.93]) / np.linalg.norm([0.3, 0.2, 0.93])
+    accel[samples] += 60.0 * np.array([0.0, 0.6, 0.8])
+    return _bad(frame, imu=ImuSamples(imu.t_s, gyro, accel))
+
+
+@pytest.mark.parametrize("straddles", [False, True])
+def test_an_imu_shock_is_set_aside_not_integrated(drive: SyntheticDrive, straddles: bool) -> None:
+    """50 ms of shock on top of the true IMU: integrated, it turned the prediction ~11 deg and the ICP, 8
+    iterations from there, kept most of it (10.8 deg, reported OK). The shock check sets the frame's samples
+    aside: DEGRADED, and the heading stays within a tenth of a degree. Straddling two frames, the shock's first
+    sample ends frame 7: checked per sample against the pose increment's rate (not the last raw sample, which
+    the shock corrupts), both frames lose their shocked samples and the clean frames after them stay OK."""
+    frames = [drive.frame(k) for k in range(25)]
+    n = len(frames[8].imu)
+    if straddles:
+        frames[7] = _shocked(frames[7], slice(n - 1, n))
+        frames[8] = _shocked(frames[8], slice(0, n // 2 - 1))
+    else:
+        frames[8] = _shocked(frames[8], slice(n // 4, n // 4 + n // 2))
     rel = pose2_from_matrix(frames[0].truth.T_map_base).between(pose2_from_matrix(frames[-1].truth.T_map_base))
-    yaw_err_deg = {}
-    for name, cfg in (("checked", OdometryConfig()), ("unchecked", OdometryConfig(max_gyro_excess_deg=1e3))):
+    yaw_err_deg, health = {}, {}
+    for name, cfg in (("checked", OdometryConfig()), ("unchecked", OdometryConfig(max_gyro_jump_rad_s=1e3))):
         odo = LidarInertialOdometry(drive.rig, cfg)
         outs = [odo.update(f) for f in frames]
         yaw_err_deg[name] = np.degrees(abs(pose2_from_matrix(outs[-1].T_odom_base).yaw_rad - rel.yaw_rad))
-        assert [o.health for o in outs].count(Health.DEGRADED) == (1 if name == "checked" else 0)
-    assert outs[8].health is Health.OK and yaw_err_deg["unchecked"] > 5.0  # the failure the check prevents
+        health[name] = [o.health for o in outs]
+    assert yaw_err_deg["unchecked"] > 5.0  # what the check prevents (mid-frame, reported OK throughout)
+    assert straddles or set(health["unchecked"]) == {Health.OK}
+    first = 7 if straddles else 8  # the frames holding shocked samples are DEGRADED, and only they
+    assert health["checked"] == [Health.OK] * first + [Health.DEGRADED] * (9 - first) + [Health.OK] * 16
     assert yaw_err_deg["checked"] < 0.1
 
 
