@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from simimap.deskew import Motion
-from simimap.lie import so3_exp
+from simimap.lie import so3_exp, so3_rotate
 from simimap.types import ImuSamples
 
 GRAVITY_M_S2 = 9.80665
@@ -141,3 +141,44 @@ class GravityFilter:
         s_ang = np.linalg.norm(axis)
         ang = np.arctan2(s_ang, u[2])
         return so3_exp(axis / s_ang * ang) if s_ang > 1e-12 else np.eye(3)
+
+
+def shocked_samples(imu: ImuSamples, R_base_imu: np.ndarray, gyro_bias_base_rad_s: np.ndarray,
+                    omega_ref_base_rad_s: np.ndarray, max_jump_rad_s: float) -> np.ndarray | None:
+    """(M,) bool of the samples whose bias-corrected base-frame rate departs from `omega_ref_base_rad_s` (3,) by
+    more than `max_jump_rad_s` (a shock, not motion: OdometryConfig.max_gyro_jump_rad_s), or None when none does.
+    Non-finite samples are not flagged (the integration skips them)."""
+    g = np.asarray(imu.gyro_rad_s, dtype=np.float64)
+    if not len(g):
+        return None
+    jump = np.linalg.norm(g @ R_base_imu.T - gyro_bias_base_rad_s - omega_ref_base_rad_s, axis=1)
+    shocked = jump > max_jump_rad_s  # NaN compares False
+    return shocked if shocked.any() else None
+
+
+def accel_translation(motion: Motion, imu: ImuSamples, R_base_imu: np.ndarray, T_prev: np.ndarray,
+                      v_prev_m_s: np.ndarray, t_prev_s: float, t_end_s: float,
+                      gravity_reg_m_s2: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Translation prediction over a frame (the odometry's `accel_prediction`): position (3,) and velocity (3,) of
+    the base at `t_end_s` in the registration frame, from the previous pose `T_prev` (4,4) and velocity (3,) at
+    `t_prev_s` and the accelerometer with the filtered gravity reaction `gravity_reg_m_s2` (3,) removed (a = R f -
+    f_rest; f_rest also absorbs the slow part of the accelerometer bias). Gravity unknown (None) or no samples:
+    constant velocity."""
+    p = T_prev[:3, 3].copy()
+    v = np.array(v_prev_m_s, dtype=np.float64)
+    t_last = t_prev_s
+    if gravity_reg_m_s2 is not None and len(imu):
+        t = np.asarray(imu.t_s, dtype=np.float64)
+        f = np.asarray(imu.accel_m_s2, dtype=np.float64)
+        ok = np.isfinite(t) & np.all(np.isfinite(f), axis=1) & (t > t_prev_s) & (t <= t_end_s + 1e-9)
+        t, f = t[ok], f[ok]
+        if len(t):
+            R_reg_start = T_prev[:3, :3] @ motion.transform_at(t_prev_s)[:3, :3].T
+            a_reg = (so3_rotate(motion.rotvec_at(t), f @ R_base_imu.T) @ R_reg_start.T) - gravity_reg_m_s2
+            for k in range(len(t)):  # each sample's acceleration held over the interval that ends at it
+                h = t[k] - t_last
+                p += v * h + 0.5 * a_reg[k] * h * h
+                v += a_reg[k] * h
+                t_last = t[k]
+    p += v * (t_end_s - t_last)
+    return p, v

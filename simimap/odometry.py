@@ -35,7 +35,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 from kiss_icp.config import load_config
@@ -44,86 +43,24 @@ from kiss_icp.mapping import get_voxel_hash_map
 from kiss_icp.registration import get_registration
 from kiss_icp.threshold import get_threshold_estimator
 from kiss_icp.voxelization import voxel_down_sample
-from pydantic import Field
 
-from simimap.config import Config
 from simimap.deskew import Motion
-from simimap.imu import GravityFilter, integrate_imu, last_rate_base, mean_accel_base, tilt_from_accel
-from simimap.lie import orthonormalize, se3, se3_inverse, so3_exp, so3_log, so3_rotate
+from simimap.imu import (
+    GravityFilter,
+    accel_translation,
+    integrate_imu,
+    last_rate_base,
+    mean_accel_base,
+    shocked_samples,
+    tilt_from_accel,
+)
+from simimap.lie import orthonormalize, se3, se3_inverse, so3_exp, so3_log
 from simimap.normals import horizontal_information
+from simimap.odometry_config import OdometryConfig
 from simimap.scan import azimuth_coverage, checked_scan, in_range_to_base
-from simimap.types import Frame, Health, ImuSamples, OdometryOutput, Pose2, SensorRig, pose2_from_matrix
+from simimap.types import Frame, Health, OdometryOutput, Pose2, SensorRig, pose2_from_matrix
 
 log = logging.getLogger(__name__)
-
-
-class OdometryConfig(Config):
-    """Configuration of `LidarInertialOdometry`. Units in the names."""
-
-    mode: Literal["lio", "kiss"] = "lio"  # "kiss": kiss-icp alone (no IMU), the benchmark's baseline
-    deskew: bool = True  # False: treat each scan as instantaneous at its stamp (for the ablation)
-    voxel_size_m: float | None = Field(None, gt=0.05, le=5.0)  # kiss-icp map voxel; None: max_range / 100
-    max_range_m: float | None = Field(None, gt=1.0)  # None: the LiDAR's max range
-    min_range_m: float | None = Field(None, ge=0.0)  # None: the LiDAR's min range (at least 2 m: own vehicle)
-    # Cost: kiss-icp's registration costs ~1-2 us per source point per iteration (27 voxel lookups, up to
-    # max_points_per_voxel points each) and converges slowly along weakly constrained directions (15-20
-    # iterations on the default route), so it dominates the frame. 3 points per voxel, 4x source voxels (~2k
-    # points) and 8 iterations (kiss-icp: 20, 1.5, 500) cut the registration work ~8x: over the first 588 m of
-    # the default route the frame takes 58 ms (2 idle cores; 5 points/voxel and 30 iterations took 457 ms with
-    # the other core busy, 4x sources and 8 iterations 82 ms), the drift grows from 0.09 to 0.13 % and the ATE
-    # from 0.50 to 0.68 m. An ICP cut short leaves part of its correction to the next frame, against the same
-    # map: a lag, not an accumulating error. "kiss" mode registers with the same budget.
-    max_points_per_voxel: int = Field(3, ge=1, le=200)
-    # kiss-icp's adaptive correspondence threshold starts here until the vehicle has moved (kiss: 2 m); the
-    # IMU prediction is good to centimetres, so the LIO can start tighter ("kiss" mode keeps kiss-icp's 2 m)
-    initial_threshold_m: float = Field(2.0, gt=0.0)
-    max_iterations: int = Field(8, ge=1)  # ICP iterations (kiss-icp's default 500; it stops on convergence)
-    source_voxel_factor: float = Field(4.0, ge=0.5, le=8.0)  # registration points: voxel x this (kiss: 1.5)
-    min_points: int = Field(300, ge=10)  # fewer finite points than this: the scan is unusable
-    # Field of view check: the deskewed scan's map voxels (half the map voxel) split into azimuth_bins sectors;
-    # a sector with fewer than azimuth_min_points of them is blind (mud or a hand over the window, a failed
-    # laser block). With fewer than min_azimuth_coverage of the sectors seeing, the scan is registered but the
-    # frame is DEGRADED: ICP on part of the field of view drifts where the missing part held the constraint,
-    # with no sign of it in the fit. On the default route the emptiest 10 deg sector of a scan held 16 voxels at
-    # least, 113 on the median (every 5th frame of a recorded drive, 18k voxels a scan)
-    # IMU shock check: a gyro sample departing from the odometry's own rate (the last frame's pose increment,
-    # gyro and ICP fused) by more than a vehicle's dynamics allow is a shock or a glitch, not motion: it is set
-    # aside with its accelerometer sample (the rotation over its interval comes from the next good sample, or
-    # the odometry's rate) and the frame is DEGRADED. The reference is the pose increment, not the last raw
-    # sample, which a shock starting at a frame's end would corrupt. On the default route (field profile,
-    # vibration from the rough heightfield) a sample departs from the previous frame's mean rate by 0.30 rad/s
-    # at most over 2035 frames (0.21 at p99); 1.5 rad/s within 0.1 s is beyond a UGV's angular acceleration
-    max_gyro_jump_rad_s: float = Field(1.5, gt=0.0)
-    azimuth_bins: int = Field(36, ge=4, le=720)
-    azimuth_min_points: int = Field(8, ge=1)
-    min_azimuth_coverage: float = Field(0.75, ge=0.0, le=1.0)
-    # re-deskew a scan with the velocity ICP measured only if that moves its points by more than this (the
-    # velocity change times the scan's span); below it the map would not see the difference
-    redeskew_tolerance_m: float = Field(0.02, ge=0.0)
-    max_gap_factor: float = Field(2.5, gt=1.0)  # a frame period above this times the nominal one is a gap
-    # ICP acceptance gate: the departure from the IMU prediction must stay below these (per frame)
-    max_deviation_m: float = Field(0.75, gt=0.0)
-    max_deviation_deg: float = Field(2.0, gt=0.0)
-    # Complementary rotation filter: weight of ICP's rotation against the gyro prediction (0: gyro only)
-    icp_rotation_weight: float = Field(0.3, ge=0.0, le=1.0)
-    gyro_bias_time_constant_s: float = Field(20.0, gt=0.0)  # bias estimate from gyro-vs-ICP disagreement
-    tilt_time_constant_s: float = Field(10.0, gt=0.0)  # roll/pitch correction towards gravity
-    # Geometry check: information (sum of n n^T over points, per point) below this along a direction makes the
-    # translation along it fall back towards the prediction. 1/3 is isotropic; a flat plane gives 0 in-plane.
-    degeneracy_information: float = Field(0.02, ge=0.0, le=1.0 / 3.0)
-    normal_samples: int = Field(1500, ge=50)  # source points whose normals give the information
-    # Planar increment standard deviations for a healthy frame: base + per metre travelled
-    sigma_xy_m: float = Field(0.02, ge=0.0)
-    sigma_xy_per_m: float = Field(0.01, ge=0.0)
-    sigma_yaw_rad: float = Field(5e-4, ge=0.0)
-    sigma_yaw_per_m: float = Field(2e-4, ge=0.0)
-    degraded_sigma_factor: float = Field(5.0, ge=1.0)  # std inflation on a DEGRADED frame
-    # Translation filter (alpha-beta, the steady-state Kalman filter of a constant-acceleration model): the IMU
-    # accelerometer (gravity removed) predicts position and velocity, the ICP position corrects them with these
-    # gains. 1.0 / (1.0 / dt): ICP alone. Smaller alpha smooths the ICP's frame-to-frame jitter on weak geometry.
-    accel_prediction: bool = False  # experimental: not yet better on the benchmark (see the report)
-    icp_position_gain: float = Field(0.5, gt=0.0, le=1.0)
-    icp_velocity_gain: float = Field(0.15, gt=0.0, le=1.0)
 
 
 @dataclass
@@ -249,11 +186,14 @@ class LidarInertialOdometry:
         """One frame, shaped like kiss-icp's `register_frame`: predict, deskew, register, gate, fuse, map."""
         t = float(frame.t_s)
         scan = self._usable_points(frame)
-        shocked = self._frames >= 2 and self._shocked_samples(frame)  # from the third frame: an increment is known
-        if shocked is not False:
-            keep = ~shocked
-            frame = dataclasses.replace(frame, imu=ImuSamples(frame.imu.t_s[keep], frame.imu.gyro_rad_s[keep],
-                                                              frame.imu.accel_m_s2[keep]))
+        shocked = None  # from the third frame on, a pose increment gives the reference rate
+        if self._frames >= 2:
+            shocked = shocked_samples(frame.imu, self._R_base_imu, self._gyro_bias, self._omega_odom_base,
+                                      self.cfg.max_gyro_jump_rad_s)
+        if shocked is not None:
+            log.warning("frame %d: %d IMU samples depart over %.1f rad/s from the odometry's rate (a shock): set "
+                        "aside", frame.index, int(shocked.sum()), self.cfg.max_gyro_jump_rad_s)
+            frame = dataclasses.replace(frame, imu=frame.imu.subset(~shocked))
             self._omega_base = self._omega_odom_base.copy()  # integrate_imu holds it where no sample is left
         f_mean = mean_accel_base(frame.imu, self._R_base_imu)
         if self._t_last is None:
@@ -265,7 +205,7 @@ class LidarInertialOdometry:
         T_prev = self._T.copy()
         pred = self._predict(frame, scan, t)
         T_new, info_xy, icp_ok = pred.T_reg_base, None, False
-        if len(frame.imu) == 0 or shocked is not False:
+        if len(frame.imu) == 0 or shocked is not None:
             log.info("frame %d: IMU samples missing or set aside: the rotation is predicted from the last rate",
                      frame.index)
             health = Health.DEGRADED
@@ -289,20 +229,6 @@ class LidarInertialOdometry:
             self._map(down, T_new, replace_first=icp_ok and self._frames == 1)
         self._advance(T_new, pred, icp_ok, t)
         return self._output(t, T_prev, health, info_xy)
-
-    def _shocked_samples(self, frame: Frame) -> np.ndarray | bool:
-        """(M,) bool of the frame's IMU samples whose gyro rate departs from the odometry's rate (the last pose
-        increment) by more than `max_gyro_jump_rad_s` (see the config; warned), or False when none does."""
-        g = np.asarray(frame.imu.gyro_rad_s, dtype=np.float64)
-        if not len(g):
-            return False
-        jump = np.linalg.norm(g @ self._R_base_imu.T - self._gyro_bias - self._omega_odom_base, axis=1)
-        shocked = jump > self.cfg.max_gyro_jump_rad_s  # NaN samples compare False: integrate_imu drops them
-        if not shocked.any():
-            return False
-        log.warning("frame %d: %d IMU samples depart up to %.1f rad/s from the odometry's rate (a shock): set "
-                    "aside", frame.index, int(shocked.sum()), float(np.nanmax(jump)))
-        return shocked
 
     def _interval_health(self, frame: Frame) -> Health | None:
         """The time since the previous frame: None if the frame is not after it (to be ignored), DEGRADED
@@ -349,7 +275,9 @@ class LidarInertialOdometry:
         T_prev = self._T
         T_pred = T_prev @ (se3_inverse(motion.transform_at(self._t_last)) @ motion.end_transform())
         if self.cfg.accel_prediction:
-            T_pred[:3, 3], v_pred = self._predict_translation(motion, frame.imu, T_prev, t)
+            gravity = self._gravity.f_reg_m_s2 if self._gravity.count >= 3 else None  # known after 3 frames
+            T_pred[:3, 3], v_pred = accel_translation(motion, frame.imu, self._R_base_imu, T_prev, self._v_reg,
+                                                      self._t_last, t, gravity)
         else:
             v_pred = T_prev[:3, :3] @ self._v_base
         omega = last_rate_base(frame.imu, self._R_base_imu, self._gyro_bias)
@@ -490,34 +418,6 @@ class LidarInertialOdometry:
             self._v_base = T_new[:3, :3].T @ pred.v_reg_m_s
         self._t_last = t
         self._frames += 1
-
-    def _predict_translation(
-        self, motion: Motion, imu: ImuSamples, T_prev: np.ndarray, t_end: float
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Translation prediction over the frame: position (3,) and velocity (3,) of the base at `t_end` in the
-        registration frame, from the filtered previous position/velocity and the accelerometer with the
-        filtered gravity reaction removed (a = R f - f_rest; f_rest also absorbs the slow part of the
-        accelerometer bias). Before gravity is known, or without samples: constant velocity."""
-        p = T_prev[:3, 3].copy()
-        v = self._v_reg.copy()
-        t_prev = self._t_last
-        if self._gravity.count >= 3 and len(imu):
-            t = np.asarray(imu.t_s, dtype=np.float64)
-            f = np.asarray(imu.accel_m_s2, dtype=np.float64)
-            ok = np.isfinite(t) & np.all(np.isfinite(f), axis=1) & (t > self._t_last) & (t <= t_end + 1e-9)
-            t, f = t[ok], f[ok]
-            if len(t):
-                R_reg_start = T_prev[:3, :3] @ motion.transform_at(self._t_last)[:3, :3].T
-                phi = motion.rotvec_at(t)
-                f_base = f @ self._R_base_imu.T
-                a_reg = (so3_rotate(phi, f_base) @ R_reg_start.T) - self._gravity.f_reg_m_s2  # (M,3), held per sample
-                for k in range(len(t)):
-                    h = t[k] - t_prev
-                    p += v * h + 0.5 * a_reg[k] * h * h
-                    v += a_reg[k] * h
-                    t_prev = t[k]
-        p += v * (t_end - t_prev)
-        return p, v
 
     def _update_kiss(self, frame: Frame) -> OdometryOutput:
         """kiss-icp alone: its own constant-velocity deskew, no IMU (the benchmark's baseline)."""

@@ -171,6 +171,11 @@ class ImuSamples:
     def empty() -> ImuSamples:
         return ImuSamples(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
 
+    def subset(self, keep: np.ndarray) -> ImuSamples:
+        """The samples where the (M,) bool `keep` is True."""
+        return ImuSamples(np.asarray(self.t_s)[keep], np.asarray(self.gyro_rad_s)[keep],
+                          np.asarray(self.accel_m_s2)[keep])
+
     def __len__(self) -> int:
         return len(self.t_s)
 
