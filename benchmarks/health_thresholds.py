@@ -60,7 +60,10 @@ def load_runs(root: Path) -> list[dict[str, Any]]:
         if "std_m" not in cols or not np.isfinite(cols["std_m"]).any():
             continue  # a method without evidence (odometry)
         err = position_errors(read_tum(d / "estimate.tum").xyz_m, read_tum(d / "groundtruth.tum").xyz_m)
-        # a column the run did not record (an older run) is left at the field's default
+        # a column the run did not record (an older run) is left at the field's default; before the drift
+        # distance existed it equalled the odometry's path length (no metre was weighted)
+        if "drift_distance_m" not in cols and "odom_distance_m" in cols:
+            cols["drift_distance_m"] = cols["odom_distance_m"]
         ev = [HealthEvidence(t_s=float(t[i]), **{k: float(cols[k][i]) for k in EVIDENCE_FIELDS if k in cols})
               for i in range(len(t))]
         runs.append({"run": d.parent.name, "method": d.name, "dir": d, "evidence": ev, "errors": err,
