@@ -26,7 +26,8 @@ Output per LiDAR frame (`OdometryOutput`): 3D pose `T_odom_base`, planar increme
 frame) with covariance, and health. A bad frame (no scan, too few finite points, a gap in time, ICP rejected)
 never raises: it is DEGRADED and the pose is predicted with the IMU and the last velocity. A frame whose scan
 sees under `min_azimuth_coverage` of its azimuth, or that has no IMU samples, is registered as usual but DEGRADED
-(with the inflated covariance): the fit cannot show what the missing data would have constrained. `mode="kiss"` runs
+(with the inflated covariance): the fit cannot show what the missing data would have constrained. So is a frame
+with IMU samples set aside as a shock (`simimap.imu.shocked_samples`): those are never integrated. `mode="kiss"` runs
 kiss-icp alone (its own constant-velocity deskew, no IMU), for the benchmark. The only module importing kiss_icp.
 """
 
