@@ -27,8 +27,8 @@ frame) with covariance, and health. A bad frame (no scan, too few finite points,
 never raises: it is DEGRADED and the pose is predicted with the IMU and the last velocity. A frame whose scan
 sees under `min_azimuth_coverage` of its azimuth, or that has no IMU samples, is registered as usual but DEGRADED
 (with the inflated covariance): the fit cannot show what the missing data would have constrained. So is a frame
-with IMU samples set aside as a shock (`simimap.imu.shocked_samples`): those are never integrated. `mode="kiss"` runs
-kiss-icp alone (its own constant-velocity deskew, no IMU), for the benchmark. The only module importing kiss_icp.
+with IMU samples set aside as a shock (`simimap.imu.shocked_samples`): those are never integrated. `mode="kiss"`
+runs kiss-icp alone (its own constant-velocity deskew, no IMU), for the benchmark. The only module importing kiss_icp.
 """
 
 from __future__ import annotations
@@ -207,8 +207,8 @@ class LidarInertialOdometry:
         pred = self._predict(frame, scan, t)
         T_new, info_xy, icp_ok = pred.T_reg_base, None, False
         if len(frame.imu) == 0 or shocked is not None:
-            log.info("frame %d: IMU samples missing or set aside: the rotation is predicted from the last rate",
-                     frame.index)
+            log.info("frame %d: IMU samples missing or set aside: the rotation is held at the known rate where "
+                     "no sample is left", frame.index)
             health = Health.DEGRADED
         if scan is None:
             log.info("frame %d: no usable scan: predicting with the IMU", frame.index)

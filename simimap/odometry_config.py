@@ -36,14 +36,14 @@ class OdometryConfig(Config):
     # blind (mud on the window, a failed laser block); with under min_azimuth_coverage of the sectors seeing, the
     # frame is DEGRADED (ICP on part of the view drifts where the rest held it, unseen in the fit). On the default
     # route the emptiest 10 deg sector of a scan held 16 voxels at least, 113 on the median (18k voxels a scan)
+    azimuth_bins: int = Field(36, ge=4, le=720)
+    azimuth_min_points: int = Field(8, ge=1)
+    min_azimuth_coverage: float = Field(0.75, ge=0.0, le=1.0)
     # IMU shock check: a gyro sample this far from the odometry's own rate (the last pose increment; not the last
     # raw sample, which a shock starting at a frame's end corrupts) is a shock, not motion: set aside with its
     # accelerometer sample, the frame DEGRADED. On the default route (field profile, vibration from the rough
     # heightfield) samples depart from the previous frame's mean rate by 0.30 rad/s at most (2035 frames)
     max_gyro_jump_rad_s: float = Field(1.5, gt=0.0)
-    azimuth_bins: int = Field(36, ge=4, le=720)
-    azimuth_min_points: int = Field(8, ge=1)
-    min_azimuth_coverage: float = Field(0.75, ge=0.0, le=1.0)
     # re-deskew a scan with the velocity ICP measured only if that moves its points by more than this (the
     # velocity change times the scan's span); below it the map would not see the difference
     redeskew_tolerance_m: float = Field(0.02, ge=0.0)
