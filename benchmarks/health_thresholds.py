@@ -43,11 +43,41 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     "recover_20": {"recover_s": 20.0},
     "degraded_lost_100m": {"lost_after_degraded_m": 100.0},
     "degraded_lost_600m": {"lost_after_degraded_m": 600.0},
+    "no_start": {"lost_start_excess_m": None},
+    "start_1m": {"lost_start_excess_m": 1.0},
+    "start_2m": {"lost_start_excess_m": 2.0},
+    "start_3m": {"lost_start_excess_m": 3.0},
 }
 
 
-def load_runs(root: Path) -> list[dict[str, Any]]:
-    """Every method folder under `root` with a health file: its evidence rows, the limits it ran with and errors."""
+# an older run without the start check's columns gets them rebuilt from its trajectories with this allowance: the
+# default start radius (ParticleFilterConfig.init_radius_m, 5 m) plus the field map's stated CE90 (2.40 m)
+START_ALLOWANCE_M = 5.0 + 2.3993
+
+
+def _start_columns(d: Path, t_s: np.ndarray, drift_m: np.ndarray, start_allowance_m: float) -> dict[str, np.ndarray]:
+    """The start check's evidence (simimap.start_check, the same code the methods run) rebuilt from a finished
+    run's estimate.tum and odometry.tum (the odometry's map-frame path: the check is unchanged by a rigid move of
+    the odometry frame)."""
+    from simimap.health import HealthConfig
+    from simimap.start_check import StartCheck
+    from simimap.trajectory import read_tum
+    from simimap.types import Pose2
+
+    cfg = HealthConfig()
+    est, odo = read_tum(d / "estimate.tum").xy_yaw(), read_tum(d / "odometry.tum").xy_yaw()
+    n = min(len(t_s), len(est), len(odo))
+    check = StartCheck(cfg.start_heading_window_s)
+    disagree = np.full(len(t_s), np.nan)
+    for i in range(n):
+        disagree[i] = check.disagreement_m(float(t_s[i]), Pose2(*est[i]), Pose2(*odo[i]))
+    return {"start_disagree_m": disagree,
+            "start_excess_m": disagree - start_allowance_m - cfg.odometry_drift_fraction * np.asarray(drift_m)}
+
+
+def load_runs(root: Path, start_allowance_m: float = START_ALLOWANCE_M) -> list[dict[str, Any]]:
+    """Every method folder under `root` with a health file: its evidence rows, the limits it ran with and errors
+    (`start_allowance_m`: for runs older than the start check, see _start_columns)."""
     from simimap.health import EVIDENCE_FIELDS, HealthEvidence
     from simimap.metrics import position_errors
     from simimap.results import HEALTH_FILE, read_health_csv
@@ -64,6 +94,8 @@ def load_runs(root: Path) -> list[dict[str, Any]]:
         # distance existed it equalled the odometry's path length (no metre was weighted)
         if "drift_distance_m" not in cols and "odom_distance_m" in cols:
             cols["drift_distance_m"] = cols["odom_distance_m"]
+        if "start_excess_m" not in cols and (d / "odometry.tum").exists():
+            cols.update(_start_columns(d, t, cols["drift_distance_m"], start_allowance_m))
         ev = [HealthEvidence(t_s=float(t[i]), **{k: float(cols[k][i]) for k in EVIDENCE_FIELDS if k in cols})
               for i in range(len(t))]
         runs.append({"run": d.parent.name, "method": d.name, "dir": d, "evidence": ev, "errors": err,

@@ -32,6 +32,7 @@ from scipy.spatial import cKDTree
 
 from simimap.config import Config
 from simimap.path_matching import PathCorrection, densify_polyline
+from simimap.start_check import StartCheck
 from simimap.types import Health, Pose2
 
 _RANK = {Health.OK: 0, Health.DEGRADED: 1, Health.LOST: 2}
@@ -116,6 +117,18 @@ class HealthConfig(Config):
     # and the 3 m allowance above comes after 300 / 5 = 60 m. Derived from the odometry's stated std, not chosen
     # on runs
     degraded_odom_distance_factor: float = Field(5.0, ge=1.0)
+    # start consistency (simimap.start_check): the estimate further from where the start and the odometry put the
+    # vehicle than the start's radius (ParticleFilterConfig.init_radius_m), the map's stated CE90 and
+    # odometry_drift_fraction of the drift distance allow, by more than this (m): LOST. The only rule that sees a
+    # map misregistered beyond its stated accuracy. Chosen on the fault suite and tuning worlds 60004 / 60005
+    # (session 14, benchmarks/health_thresholds.py): the estimate's heading offset from the odometry averaged over
+    # start_heading_window_s (10 s let the heading's jitter through, 30 s, 60 s and the whole drive scored alike);
+    # margins of 0, 1 and 2 m scored alike (3 m lost ColorMapPose's map-offset frames): 1 m, the middle
+    lost_start_excess_m: float | None = 1.0
+    start_heading_window_s: float = Field(30.0, gt=0.0)
+    # the odometry's drift per metre at the field band's upper end (issue 12: 0.3-1.0 %); lost_after_degraded_m is
+    # the same band's 3 m over 300 m
+    odometry_drift_fraction: float = Field(0.01, ge=0.0, le=1.0)
 
 
 @dataclass(frozen=True)
@@ -153,6 +166,10 @@ class HealthEvidence:
     wide_gain: float = math.nan
     wide_dx_m: float = math.nan
     wide_dy_m: float = math.nan
+    # start consistency (simimap.start_check): the estimate's distance from where the start and the odometry put
+    # it, and that less the allowance (start radius + map CE90 + drift); NaN: no odometry yet
+    start_disagree_m: float = math.nan
+    start_excess_m: float = math.nan
 
     def as_row(self) -> dict[str, float]:
         return dataclasses.asdict(self)
@@ -247,11 +264,15 @@ def _trim(items: deque, t_min_s: float) -> None:
 class EvidenceTracker:
     """Keeps the windows of evidence of one run and makes each frame's `HealthEvidence`."""
 
-    def __init__(self, cfg: HealthConfig) -> None:
+    def __init__(self, cfg: HealthConfig, start_allowance_m: float | None = None) -> None:
+        """`start_allowance_m`: the start's radius plus the map's stated CE90 (m), the fixed part of the start
+        check's allowance (None: no start check)."""
         self.cfg = cfg
+        self.start_allowance_m = start_allowance_m
         self.reset()
 
     def reset(self) -> None:
+        self._start = StartCheck(self.cfg.start_heading_window_s)
         self._match: dict[str, deque[tuple[float, float]]] = {
             k: deque() for k in ("n_eff", "ncc_est", "deficit", "contrast", "uniqueness", "observed", "route")
         }
@@ -294,10 +315,13 @@ class EvidenceTracker:
     def displace(self, move: PathCorrection) -> None:
         """Move the window's earlier estimates rigidly (a path correction; a kidnap test's displaced belief)."""
         self._motion = deque((t, move.apply_to_pose(est), odo, std) for t, est, odo, std in self._motion)
+        self._start.displace(move)
 
     def restart_motion(self) -> None:
-        """Forget the window's estimates (the filter was re-seeded: its motion starts again from there)."""
+        """Forget the window's estimates and the start (the filter was re-seeded: its motion starts again from
+        there)."""
         self._motion.clear()
+        self._start.reanchor()
 
     def evidence(self, t_s: float, pose: Pose2, cov: np.ndarray, odom_pose: Pose2 | None,
                  since_image_s: float, odom_health: Health = Health.OK,
@@ -321,7 +345,7 @@ class EvidenceTracker:
             curvature = peak_curvature(mean[0], mean[1:], cfg.probe_offset_m)
         _trim(self._corr, t_s - cfg.motion_window_s)
         std = largest_std_m(cov)
-        disagree = excess = math.nan
+        disagree = excess = start_disagree = start_excess = math.nan
         if odom_pose is not None:
             if self._odom_last is None:
                 self._odom_distance_m = self._drift_distance_m = 0.0
@@ -338,6 +362,10 @@ class EvidenceTracker:
             predicted = est0.compose(odo0.between(odom_pose))  # where the odometry alone would have taken est0
             disagree = float(np.hypot(pose.x_m - predicted.x_m, pose.y_m - predicted.y_m))
             excess = disagree - cfg.odom_spread_k * std0
+            if self.start_allowance_m is not None:
+                start_disagree = self._start.disagreement_m(t_s, pose, odom_pose)
+                allowance = self.start_allowance_m + cfg.odometry_drift_fraction * self._drift_distance_m
+                start_excess = start_disagree - allowance
         w = {k: _window_mean(v) for k, v in self._match.items()}
         return HealthEvidence(
             t_s=float(t_s), std_m=std, since_image_s=float(since_image_s), n_eff_fraction=w["n_eff"],
@@ -347,7 +375,8 @@ class EvidenceTracker:
             since_odom_fault_s=float(t_s) - self._t_odom_fault_s, frame_gap_s=gap, route_distance_m=w["route"],
             curvature_xx_per_m2=curvature[0], curvature_xy_per_m2=curvature[1], curvature_yy_per_m2=curvature[2],
             odom_distance_m=self._odom_distance_m, drift_distance_m=self._drift_distance_m,
-            wide_gain=wide[0], wide_dx_m=wide[1], wide_dy_m=wide[2],
+            wide_gain=wide[0], wide_dx_m=wide[1], wide_dy_m=wide[2], start_disagree_m=start_disagree,
+            start_excess_m=start_excess,
         )
 
 
@@ -395,6 +424,7 @@ def rule_levels(ev: HealthEvidence, cfg: HealthConfig, limits: SpreadLimits) -> 
     fire("route", _above(ev.route_distance_m, cfg.lost_route_distance_m),
          _above(ev.route_distance_m, cfg.degraded_route_distance_m))
     fire("wide", _above(ev.wide_gain, cfg.lost_wide_gain), False)
+    fire("start", _above(ev.start_excess_m, cfg.lost_start_excess_m), False)
     return out
 
 

@@ -180,7 +180,8 @@ class _MatchingMethod:
         self._traj_odom: list[np.ndarray] = []
         self._odom_pose: Pose2 | None = None
         self.path_matcher.reset()
-        self._evidence = EvidenceTracker(self.cfg.health)
+        start_allowance_m = self.pf_cfg.init_radius_m + (self.prior.satellite.ce90_m or 0.0)  # simimap.start_check
+        self._evidence = EvidenceTracker(self.cfg.health, start_allowance_m)
         self._wide = WideCheck(self.cfg.wide_check, self._route_distance if len(self.prior.route_xy_map_m) else None)
         self._health = HealthStateMachine(self.cfg.health)
         self._stated_std_m = float("nan")  # the largest 1-sigma of the last stated covariance (m)
