@@ -57,15 +57,18 @@ START_ALLOWANCE_M = 5.0 + 2.3993
 
 def _start_columns(d: Path, t_s: np.ndarray, drift_m: np.ndarray, start_allowance_m: float) -> dict[str, np.ndarray]:
     """The start check's evidence (simimap.start_check, the same code the methods run) rebuilt from a finished
-    run's estimate.tum and odometry.tum (the odometry's map-frame path: the check is unchanged by a rigid move of
-    the odometry frame)."""
+    run's estimate.tum and the odometry's path (the check is unchanged by a rigid move of the odometry frame): the
+    odometry method's estimate.tum beside it when the run has one (the composed increments), else odometry.tum
+    (written before session 14 it carried the start's tilt: simimap.results.odometry_in_map)."""
     from simimap.health import HealthConfig
     from simimap.start_check import StartCheck
     from simimap.trajectory import read_tum
     from simimap.types import Pose2
 
     cfg = HealthConfig()
-    est, odo = read_tum(d / "estimate.tum").xy_yaw(), read_tum(d / "odometry.tum").xy_yaw()
+    composed = d.parent / "odometry" / "estimate.tum"
+    est = read_tum(d / "estimate.tum").xy_yaw()
+    odo = read_tum(composed if composed.exists() else d / "odometry.tum").xy_yaw()
     n = min(len(t_s), len(est), len(odo))
     check = StartCheck(cfg.start_heading_window_s)
     disagree = np.full(len(t_s), np.nan)

@@ -310,12 +310,15 @@ class EvidenceTracker:
         """A path-matching correction applied at t_s: its size counts for the path rule, and the window's earlier
         estimates move with it, so that the filter-vs-odometry disagreement measures the filter's own walk."""
         self._corr.append((float(t_s), float(np.hypot(*corr.t_xy_m))))
-        self.displace(corr)
+        self._move_motion(corr)  # the start stays: a correction is evidence against it, not a move of it
 
     def displace(self, move: PathCorrection) -> None:
-        """Move the window's earlier estimates rigidly (a path correction; a kidnap test's displaced belief)."""
-        self._motion = deque((t, move.apply_to_pose(est), odo, std) for t, est, odo, std in self._motion)
+        """A kidnap test's displaced belief: the window's earlier estimates and the start move with it."""
+        self._move_motion(move)
         self._start.displace(move)
+
+    def _move_motion(self, move: PathCorrection) -> None:
+        self._motion = deque((t, move.apply_to_pose(est), odo, std) for t, est, odo, std in self._motion)
 
     def restart_motion(self) -> None:
         """Forget the window's estimates and the start (the filter was re-seeded: its motion starts again from

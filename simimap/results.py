@@ -267,11 +267,13 @@ def method_metrics(record: RunRecord, method: str, ctx: RunContext) -> MethodMet
 def odometry_in_map(record: RunRecord, start: StartPose) -> tuple[np.ndarray, np.ndarray]:
     """The raw odometry anchored at the first GNSS fix, as a real run would be: (N,3) [x_m, y_m, yaw_rad] map-frame
     poses (the plot's 'odometry' curve) and (N,) heights z_m, the fix's height plus the odometry's own climb
-    (its frame is gravity-aligned, so its z is the map's up)."""
+    (its frame is gravity-aligned, so its z is the map's up). The planar poses are moved rigidly, so that the
+    start's roll and pitch stay out (re-expressed in the first base frame, a start on a slope bent the whole path:
+    up to 1.1 m off the composed increments on the default route, until session 14)."""
     if not record.odometry_T:
         return np.zeros((0, 3)), np.zeros(0)
-    T0_inv = np.linalg.inv(record.odometry_T[0])
-    xy_yaw = np.array([start.fix_map.compose(pose2_from_matrix(T0_inv @ T)).as_array() for T in record.odometry_T])
+    P0 = pose2_from_matrix(record.odometry_T[0])
+    xy_yaw = np.array([start.fix_map.compose(P0.between(pose2_from_matrix(T))).as_array() for T in record.odometry_T])
     z0 = record.odometry_T[0][2, 3]
     z_m = start.fix_z_m + np.array([T[2, 3] - z0 for T in record.odometry_T])
     return xy_yaw, z_m

@@ -90,3 +90,21 @@ def test_a_reseeded_filter_starts_again_and_a_displaced_belief_keeps_its_start()
     check.reanchor()  # a global search re-seeded the filter at the truth
     assert check.disagreement_m(16.0, truth[160], odom[160]) == 0.0
     assert check.disagreement_m(20.0, truth[200], odom[200]) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_a_path_correction_counts_against_the_start_but_a_displaced_belief_does_not():
+    """Both move the estimate 4 m north; a path correction is the method's own doing (evidence against the start),
+    a kidnap test's displacement moves everything the method believes, the start too."""
+    truth = _drive(200)
+    odom = _in_odometry_frame(truth)
+    move = PathCorrection(0.0, np.zeros(2), np.array([0.0, 4.0]), 0.0, 1.0, False)
+    out = {}
+    for how in ("correction", "displace"):
+        tr = EvidenceTracker(HealthConfig(), start_allowance_m=7.4)
+        for i, (p, o) in enumerate(zip(truth, odom)):
+            if i == 100:
+                tr.add_correction(10.0, move) if how == "correction" else tr.displace(move)
+            ev = tr.evidence(0.1 * i, move.apply_to_pose(p) if i >= 100 else p, COV, o, since_image_s=0.0)
+        out[how] = ev.start_disagree_m
+    assert out["correction"] == pytest.approx(4.0, abs=1e-6)
+    assert out["displace"] == pytest.approx(0.0, abs=1e-6)
