@@ -33,7 +33,7 @@ def _in_odometry_frame(truth: list[Pose2]) -> list[Pose2]:
 def test_an_estimate_on_the_odometry_path_agrees_in_any_odometry_frame():
     truth = _drive(600)
     check = StartCheck(window_s=30.0)
-    d = [check.disagreement_m(0.1 * i, p, o) for i, (p, o) in enumerate(zip(truth, _in_odometry_frame(truth)))]
+    d = [check.disagreement_m(0.1 * i, p, o) for i, (p, o) in enumerate(zip(truth, _in_odometry_frame(truth), strict=True))]
     assert max(d) == pytest.approx(0.0, abs=1e-6)
 
 
@@ -45,8 +45,8 @@ def test_the_disagreement_is_the_estimate_shift_and_heading_jitter_averages_out(
     shifted = [Pose2(p.x_m, p.y_m + min(0.03 * i, 6.0), p.yaw_rad + math.radians(1.0) * (-1) ** i)
                for i, p in enumerate(truth)]
     averaged, single = StartCheck(window_s=30.0), StartCheck(window_s=0.01)
-    d30 = [averaged.disagreement_m(0.1 * i, p, o) for i, (p, o) in enumerate(zip(shifted, odom))]
-    d1 = [single.disagreement_m(0.1 * i, p, o) for i, (p, o) in enumerate(zip(shifted, odom))]
+    d30 = [averaged.disagreement_m(0.1 * i, p, o) for i, (p, o) in enumerate(zip(shifted, odom, strict=True))]
+    d1 = [single.disagreement_m(0.1 * i, p, o) for i, (p, o) in enumerate(zip(shifted, odom, strict=True))]
     assert d30[-1] == pytest.approx(6.0, abs=0.1)
     assert abs(d1[-1] - 6.0) > 3.0
 
@@ -61,7 +61,7 @@ def test_a_map_offset_beyond_the_allowance_is_lost_and_only_with_the_rule_on():
 
     def run(cfg: HealthConfig) -> tuple[list, list[Health]]:
         tr = EvidenceTracker(cfg, start_allowance_m=5.0 + 2.4)
-        ev = [tr.evidence(0.1 * i, p, COV, o, since_image_s=0.0) for i, (p, o) in enumerate(zip(est, odom))]
+        ev = [tr.evidence(0.1 * i, p, COV, o, since_image_s=0.0) for i, (p, o) in enumerate(zip(est, odom, strict=True))]
         return ev, classify(ev, cfg, LIMITS)
 
     ev, states = run(HealthConfig(motion_window_s=1.0))  # the short walk-off window: only the start rule sees it
@@ -101,7 +101,7 @@ def test_a_path_correction_counts_against_the_start_but_a_displaced_belief_does_
     out = {}
     for how in ("correction", "displace"):
         tr = EvidenceTracker(HealthConfig(), start_allowance_m=7.4)
-        for i, (p, o) in enumerate(zip(truth, odom)):
+        for i, (p, o) in enumerate(zip(truth, odom, strict=True)):
             if i == 100:
                 tr.add_correction(10.0, move) if how == "correction" else tr.displace(move)
             ev = tr.evidence(0.1 * i, move.apply_to_pose(p) if i >= 100 else p, COV, o, since_image_s=0.0)
