@@ -33,7 +33,8 @@ def _in_odometry_frame(truth: list[Pose2]) -> list[Pose2]:
 def test_an_estimate_on_the_odometry_path_agrees_in_any_odometry_frame():
     truth = _drive(600)
     check = StartCheck(window_s=30.0)
-    d = [check.disagreement_m(0.1 * i, p, o) for i, (p, o) in enumerate(zip(truth, _in_odometry_frame(truth), strict=True))]
+    odom = _in_odometry_frame(truth)
+    d = [check.disagreement_m(0.1 * i, p, o) for i, (p, o) in enumerate(zip(truth, odom, strict=True))]
     assert max(d) == pytest.approx(0.0, abs=1e-6)
 
 
@@ -61,7 +62,8 @@ def test_a_map_offset_beyond_the_allowance_is_lost_and_only_with_the_rule_on():
 
     def run(cfg: HealthConfig) -> tuple[list, list[Health]]:
         tr = EvidenceTracker(cfg, start_allowance_m=5.0 + 2.4)
-        ev = [tr.evidence(0.1 * i, p, COV, o, since_image_s=0.0) for i, (p, o) in enumerate(zip(est, odom, strict=True))]
+        ev = [tr.evidence(0.1 * i, p, COV, o, since_image_s=0.0)
+              for i, (p, o) in enumerate(zip(est, odom, strict=True))]
         return ev, classify(ev, cfg, LIMITS)
 
     ev, states = run(HealthConfig(motion_window_s=1.0))  # the short walk-off window: only the start rule sees it
