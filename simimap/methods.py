@@ -85,8 +85,8 @@ class MethodConfig(Config):
     """Configuration of the matching-based methods (shared by SimiMapPose and ColorMapPose).
 
     The defaults are the measured-best "tuned" settings (sharpened likelihood, systematic resampling,
-    zero-mean NCC); `METHOD_PRESETS["paper"]` is the paper exactly (eq. 3 NCC, w * NCC weights, multinomial
-    resampling).
+    zero-mean NCC, path matching on the odometry's path); `METHOD_PRESETS["paper"]` is the paper exactly (eq. 3
+    NCC, w * NCC weights, multinomial resampling, path matching on the past estimates).
     """
 
     seed: int = Field(0, ge=0)  # the particle filter's Generator
@@ -117,7 +117,8 @@ class MethodConfig(Config):
 
 
 METHOD_PRESETS: dict[str, MethodConfig] = {
-    "paper": MethodConfig(pf_preset="paper", ncc=NccConfig(zero_mean=False)),
+    "paper": MethodConfig(pf_preset="paper", ncc=NccConfig(zero_mean=False),
+                          path_matching=PathMatchingConfig(trajectory_source="estimate")),
     "tuned": MethodConfig(pf_preset="sharp", ncc=NccConfig(zero_mean=True)),
 }
 

@@ -56,8 +56,11 @@ class PathMatchingConfig(Config):
     # estimates with a larger 1-sigma position spread restart the window
     max_std_m: float = Field(1.0, gt=0.0)
     # "estimate": the window is the filter's past estimates (the paper); "odometry": the odometry's path over
-    # the window, placed at the current estimate (rigid, free of the filter's jitter and convergence history)
-    trajectory_source: Literal["estimate", "odometry"] = "estimate"
+    # the window, placed at the current estimate (rigid, free of the filter's jitter and convergence history, so an
+    # estimate that has slid off the route moves the whole window and is corrected). "odometry" is the default
+    # since session 14, chosen on the tuning worlds (benchmarks/README.md: SimiMapPose better on 3 of 5 drives,
+    # equal on one, 0.04 m worse on one)
+    trajectory_source: Literal["estimate", "odometry"] = "odometry"
 
 
 @dataclass(frozen=True)

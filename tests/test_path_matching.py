@@ -71,7 +71,7 @@ def test_identity_when_already_aligned():
 
 def test_matcher_interval_and_particle_correction():
     route = _curvy_route()
-    cfg = PathMatchingConfig(interval_s=2.0, window_m=120.0, min_window_m=30.0)
+    cfg = PathMatchingConfig(interval_s=2.0, window_m=120.0, min_window_m=30.0, trajectory_source="estimate")
     pm = PathMatcher(route, cfg)
     got = []
     for i in range(0, 200):  # 0.5 m per 0.1 s step along the route, estimate 2 m north of it
