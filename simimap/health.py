@@ -7,8 +7,10 @@ thresholds can be chosen offline on recorded evidence (the results' `estimate_he
    count, the NCC at the estimate against the best particle's and against poses displaced from the estimate by
    a few metres (peak sharpness and uniqueness), the BEV's observed fraction, the time since the last image
    update, the disagreement between the filter's motion and the odometry's over a window (a filter walking away
-   from the odometry) and the path-matching corrections of that window. Per-frame NCC values are noisy, so the
-   rules read their means over `HealthConfig.match_window_s`.
+   from the odometry) and the path-matching corrections of that window, and the estimate's distance from where
+   the start and the odometry since then put the vehicle (`simimap.start_check`: a map misregistered beyond its
+   stated accuracy). Per-frame NCC values are noisy, so the rules read their means over
+   `HealthConfig.match_window_s`.
 2. `raw_health(evidence, cfg)`: the worst level any rule gives this frame, with the rule's name; then
    `HealthStateMachine` adds hysteresis: a worse level is taken at once; DEGRADED clears to OK after
    `clear_s` of OK evidence; LOST stays LOST until the evidence has been OK for `recover_s`; DEGRADED evidence

@@ -1,6 +1,7 @@
 """The CLI contract: one-line errors and non-zero exits on bad input, and the smoke scenario end to end."""
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -85,13 +86,19 @@ def test_smoke_run_writes_the_output_contract(smoke_run):
 
 def test_smoke_run_localizes(smoke_run):
     """Honest bounds for 150 m: the paper-level accuracy target is for `default` (benchmarks); here the
-    matching methods must at least stay on the trail and not diverge, starting 3 m off."""
+    matching methods must at least stay on the trail and not diverge, starting 3 m off. A method that follows the
+    field profile's map perfectly still carries its misregistration: the LPE bound is the map's stated CE90
+    (sim.realism.georegistration.stated_ce90_m, 2.40 m; 1.5 m from the ideal testbed until session 14)."""
+    from sim.realism.map_config import GeoregistrationConfig
+    from simimap.geo import CE90_PER_SIGMA
+
     out, _ = smoke_run
     simi = json.loads((out / "simimappose" / "metrics.json").read_text())
     assert 100 <= simi["distance_m"] <= 200
     assert not simi["diverged"]
     assert simi["ate_m"] < 3.0, simi
-    assert simi["lpe_m"] < 1.5, simi
+    geo = GeoregistrationConfig()
+    assert simi["lpe_m"] < CE90_PER_SIGMA * math.hypot(geo.offset_std_m, geo.warp_rms_m), simi
 
 
 def test_dead_reckoning_starts_at_the_fix_and_heights_are_the_estimators_own(smoke_run):
