@@ -15,7 +15,8 @@ stated CE90 and the odometry's drift allow is not where this drive can be: "lost
 
 What it cannot see: a map rotated about the start (the averaged heading follows the map; a start 1.5 deg off
 would look the same) and anything within the allowance, which grows with the distance driven.
-A global search that re-seeds the filter, or a kidnap test's displacement of the belief, re-anchors it.
+A global search that re-seeds the filter re-anchors it at the new estimate; a kidnap test's displacement of the
+belief moves it with the belief; a path-matching correction leaves it where it is (the correction is evidence).
 """
 
 from __future__ import annotations
