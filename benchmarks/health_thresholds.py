@@ -59,7 +59,9 @@ def _start_columns(d: Path, t_s: np.ndarray, drift_m: np.ndarray, start_allowanc
     """The start check's evidence (simimap.start_check, the same code the methods run) rebuilt from a finished
     run's estimate.tum and the odometry's path (the check is unchanged by a rigid move of the odometry frame): the
     odometry method's estimate.tum beside it when the run has one (the composed increments), else odometry.tum
-    (written before session 14 it carried the start's tilt: simimap.results.odometry_in_map)."""
+    (written before session 14 it carried the start's tilt: simimap.results.odometry_in_map). The composed
+    increments are not the odometry's own poses to the bit (its tilt estimate turns them as it settles): on
+    session 14's runs the rebuilt excess is within 0.3 m of the recorded one."""
     from simimap.health import HealthConfig
     from simimap.start_check import StartCheck
     from simimap.trajectory import read_tum
@@ -70,12 +72,11 @@ def _start_columns(d: Path, t_s: np.ndarray, drift_m: np.ndarray, start_allowanc
     est = read_tum(d / "estimate.tum").xy_yaw()
     odo = read_tum(composed if composed.exists() else d / "odometry.tum").xy_yaw()
     n = min(len(t_s), len(est), len(odo))
-    check = StartCheck(cfg.start_heading_window_s)
+    check = StartCheck(cfg.start_heading_window_s, start_allowance_m, cfg.odometry_drift_fraction)
     disagree = np.full(len(t_s), np.nan)
     for i in range(n):
         disagree[i] = check.disagreement_m(float(t_s[i]), Pose2(*est[i]), Pose2(*odo[i]))
-    return {"start_disagree_m": disagree,
-            "start_excess_m": disagree - start_allowance_m - cfg.odometry_drift_fraction * np.asarray(drift_m)}
+    return {"start_disagree_m": disagree, "start_excess_m": check.excess_m(disagree, np.asarray(drift_m))}
 
 
 def load_runs(root: Path, start_allowance_m: float = START_ALLOWANCE_M) -> list[dict[str, Any]]:

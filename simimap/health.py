@@ -274,7 +274,8 @@ class EvidenceTracker:
         self.reset()
 
     def reset(self) -> None:
-        self._start = StartCheck(self.cfg.start_heading_window_s)
+        self._start = StartCheck(self.cfg.start_heading_window_s, self.start_allowance_m or 0.0,
+                                 self.cfg.odometry_drift_fraction)
         self._match: dict[str, deque[tuple[float, float]]] = {
             k: deque() for k in ("n_eff", "ncc_est", "deficit", "contrast", "uniqueness", "observed", "route")
         }
@@ -369,8 +370,7 @@ class EvidenceTracker:
             excess = disagree - cfg.odom_spread_k * std0
             if self.start_allowance_m is not None:
                 start_disagree = self._start.disagreement_m(t_s, pose, odom_pose)
-                allowance = self.start_allowance_m + cfg.odometry_drift_fraction * self._drift_distance_m
-                start_excess = start_disagree - allowance
+                start_excess = self._start.excess_m(start_disagree, self._drift_distance_m)
         w = {k: _window_mean(v) for k, v in self._match.items()}
         return HealthEvidence(
             t_s=float(t_s), std_m=std, since_image_s=float(since_image_s), n_eff_fraction=w["n_eff"],

@@ -33,8 +33,12 @@ from simimap.types import Pose2, wrap_angle
 class StartCheck:
     """Distance (m) of each estimate from where the start and the odometry since then put the vehicle."""
 
-    def __init__(self, window_s: float) -> None:
+    def __init__(self, window_s: float, allowance_m: float = 0.0, drift_fraction: float = 0.0) -> None:
+        """`allowance_m`: the start's radius plus the map's stated CE90 (m); `drift_fraction`: the odometry's drift
+        per metre of drift distance (HealthConfig.odometry_drift_fraction). Together the allowance of excess_m."""
         self.window_s = float(window_s)
+        self.allowance_m = float(allowance_m)
+        self.drift_fraction = float(drift_fraction)
         self._start: tuple[Pose2, Pose2] | None = None  # (estimate, odometry pose) at the anchor
         self._heading: deque[tuple[float, float, float]] = deque()  # (t_s, cos, sin) of estimate - odometry yaw
 
@@ -54,6 +58,10 @@ class StartCheck:
         rx = start.x_m + math.cos(dpsi) * ux - math.sin(dpsi) * uy
         ry = start.y_m + math.sin(dpsi) * ux + math.cos(dpsi) * uy
         return math.hypot(pose_map.x_m - rx, pose_map.y_m - ry)
+
+    def excess_m(self, disagreement_m: float, drift_distance_m: float) -> float:
+        """The disagreement less the allowance: allowance_m + drift_fraction x the drift distance (m)."""
+        return disagreement_m - self.allowance_m - self.drift_fraction * drift_distance_m
 
     def reanchor(self) -> None:
         """Start again from the next frame's estimate (a global search re-seeded the filter)."""
