@@ -10,12 +10,13 @@ every direction (its largest spread: a slight over-statement; the run itself sta
 Choose T on TUNING worlds (benchmarks/worlds.py), then check it on the others:
 
     python benchmarks/covariance_calibration.py RUNS_ROOT [RUNS_ROOT ...] --map-ce90-m 2.40     # a table per T
-    python benchmarks/covariance_calibration.py RUNS_ROOT --choose                              # T for 95 %
+    python benchmarks/covariance_calibration.py RUNS_ROOT --choose --skip-diverged              # T for 95 %
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from pathlib import Path
@@ -27,11 +28,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-TEMPERATURES = (0.0, 0.002, 0.005, 0.01, 0.02, 0.03, 0.05, 0.08, 0.12)
+TEMPERATURES = (0.0, 0.002, 0.005, 0.01, 0.015, 0.02, 0.03, 0.05, 0.08, 0.12)
 
 
-def load(roots: list[Path]) -> list[dict[str, Any]]:
-    """Each method folder with evidence under the roots: its evidence, heading and error vectors per frame."""
+def load(roots: list[Path], skip_diverged: bool = False) -> list[dict[str, Any]]:
+    """Each method folder with evidence under the roots: its evidence, heading and error vectors per frame
+    (skip_diverged: not the runs whose metrics.json says diverged)."""
     from health_thresholds import load_runs
 
     from simimap.trajectory import read_tum
@@ -40,6 +42,9 @@ def load(roots: list[Path]) -> list[dict[str, Any]]:
     for root in roots:
         for r in load_runs(root):
             if r["run"].startswith("."):  # a run still in progress (bench_variants' partial folder)
+                continue
+            if skip_diverged and json.loads((r["dir"] / "metrics.json").read_text()).get("diverged"):
+                print(f"skipped (diverged): {r['run']}/{r['method']}")
                 continue
             est, gt = read_tum(r["dir"] / "estimate.tum"), read_tum(r["dir"] / "groundtruth.tum")
             runs.append(r | {"yaw_rad": est.yaw_rad(), "errors_xy_m": est.xyz_m[:, :2] - gt.xyz_m[:, :2]})
@@ -57,6 +62,22 @@ def stated(run: dict[str, Any], temperature: float, map_var_m2: float, probe_off
         pose = Pose2(0.0, 0.0, float(yaw))
         out.append(stated_covariance(cloud, ev, pose, temperature, probe_offset_m, map_var_m2)[:2, :2])
     return np.array(out)
+
+
+def restated_odom_excess(run: dict[str, Any], temperature: float, map_var_m2: float, probe_offset_m: float,
+                         spread_k: float, window_s: float) -> np.ndarray:
+    """(N,) the odometry-disagreement excess (evidence odom_excess_m) the run would have recorded had its method
+    stated its covariance at this temperature: the recorded disagreement less spread_k times the stated spread at
+    the motion window's first frame (the spread the method stated the frame before it; the first frame: the
+    cloud's). Frames without odometry are not told apart from the others (a window may start a frame early)."""
+    from simimap.health import largest_std_m
+
+    t_s = np.array([ev.t_s for ev in run["evidence"]])
+    disagree_m = np.array([ev.odom_disagree_m for ev in run["evidence"]])
+    stated_std_m = np.array([largest_std_m(c) for c in stated(run, temperature, map_var_m2, probe_offset_m)])
+    allow_m = np.concatenate([[run["evidence"][0].std_m], stated_std_m[:-1]])
+    first = np.searchsorted(t_s, t_s - window_s, side="left")
+    return disagree_m - spread_k * allow_m[first]
 
 
 def quality(runs: list[dict[str, Any]], temperature: float, map_var_m2: float, probe_offset_m: float) -> dict:
@@ -77,8 +98,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--map-ce90-m", type=float, default=None, help="the maps' stated accuracy (CE90, m; default: none)")
     ap.add_argument("--temperatures", default=",".join(map(str, TEMPERATURES)), help="comma-separated T to score")
     ap.add_argument("--choose", action="store_true", help="print the T whose pooled 95 %% coverage is nearest 0.95")
+    ap.add_argument("--skip-diverged", action="store_true",
+                    help="leave out diverged runs (a filter locked 15 m off is the health's to flag: no calibrated "
+                         "covariance of a converged filter holds it)")
     args = ap.parse_args(argv)
-    runs = load(args.roots)
+    runs = load(args.roots, args.skip_diverged)
     if not runs:
         sys.exit(f"no runs with evidence under {[str(r) for r in args.roots]}")
     var = ce90_variance_m2(args.map_ce90_m)

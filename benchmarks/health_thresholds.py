@@ -6,6 +6,11 @@ evidence's windows and probe offset are those the runs used.
 
     python benchmarks/health_thresholds.py results/reliability            # every run folder under it
     python benchmarks/health_thresholds.py results/reliability --set odom_spread_k=2 --set recover_s=5
+    python benchmarks/health_thresholds.py results/reliability --temperature simimappose=0.02 --map-ce90-m 2.40
+
+`--temperature METHOD=T` replays that method's runs as if it had stated its covariance at match temperature T
+(simimap.uncertainty): the odometry-disagreement rule's allowance scales the stated spread, the only rule it
+enters (benchmarks/covariance_calibration.py rebuilds the stated covariance from the evidence).
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 # name -> HealthConfig changes tried (on top of the defaults, or of --set)
 CANDIDATES: dict[str, dict[str, Any]] = {
@@ -121,6 +127,29 @@ def score(runs: list[dict[str, Any]], changes: dict[str, Any], limits: Any) -> d
     return out
 
 
+def restate(runs: list[dict[str, Any]], method: str, temperature: float, map_ce90_m: float | None,
+            changes: dict[str, Any]) -> None:
+    """In place: `method`'s runs get the odometry-disagreement excess they would have recorded at this match
+    temperature (covariance_calibration.restated_odom_excess)."""
+    import dataclasses
+
+    from covariance_calibration import restated_odom_excess
+
+    from simimap.geo import ce90_variance_m2
+    from simimap.health import HealthConfig
+    from simimap.trajectory import read_tum
+
+    cfg = HealthConfig(**changes)
+    for r in runs:
+        if r["method"] != method:
+            continue
+        r["yaw_rad"] = read_tum(r["dir"] / "estimate.tum").yaw_rad()
+        excess = restated_odom_excess(r, temperature, ce90_variance_m2(map_ce90_m), cfg.probe_offset_m,
+                                      cfg.odom_spread_k, cfg.motion_window_s)
+        r["evidence"] = [dataclasses.replace(ev, odom_excess_m=float(x)) for ev, x in zip(r["evidence"], excess,
+                                                                                           strict=True)]
+
+
 def _f(v: Any) -> str:
     return "-" if v is None else f"{v:.2f}"
 
@@ -132,11 +161,17 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("root", type=Path, help="folder holding finished runs (searched for estimate_health.csv)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON", help="a HealthConfig change for all")
+    ap.add_argument("--temperature", action="append", default=[], metavar="METHOD=T",
+                    help="replay METHOD's runs with its covariance stated at match temperature T")
+    ap.add_argument("--map-ce90-m", type=float, default=None, help="the maps' stated CE90 (m), with --temperature")
     args = ap.parse_args(argv)
     base = {k: json.loads(v) for k, v in (s.split("=", 1) for s in args.set)}
     runs = load_runs(args.root)
     if not runs:
         raise SystemExit(f"no estimate_health.csv with evidence under {args.root}")
+    for item in args.temperature:
+        method, t = item.split("=", 1)
+        restate(runs, method, float(t), args.map_ce90_m, base)
     pf = MethodConfig().particle_filter()
     limits = SpreadLimits(pf.degraded_std_m, pf.lost_std_m, MethodConfig().lost_after_s)
     print(f"{len(runs)} runs ({sorted({r['run'] for r in runs})}); lost P/R for > 5 m, not ok P/R for > 3 m")

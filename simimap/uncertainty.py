@@ -34,11 +34,12 @@ class UncertaintyConfig(Config):
     match_temperature: float | None = Field(None, ge=0.0, le=10.0)
 
 
-# Each method's T, chosen on tuning worlds 60000 (autumn night) and 60001 (summer day) with
-# benchmarks/covariance_calibration.py (the pooled 95 % ellipse coverage nearest 0.95: SimiMapPose 0.954 at 0.01,
-# ColorMapPose 0.968 at 0.0001, 0.927 with none; session 8), never on the default scene. The NCC spaces differ: the
-# road similarity's peak is sharper than the colour image's, so its T is larger.
-MATCH_TEMPERATURE = {"simimappose": 0.01, "colormappose": 0.0001}
+# Each method's T, chosen on the tuning worlds (session 15: 60000, 60001, 60004, 60005 replayed with the session-14
+# defaults, the diverged runs left out) with benchmarks/covariance_calibration.py --skip-diverged --choose: the
+# pooled 95 % ellipse coverage nearest 0.95 is at 0.015 for both methods (SimiMapPose 0.949, ColorMapPose 0.950;
+# session 8's 0.01 and 0.0001, chosen with path matching on past estimates, gave 0.937 and 0.903), never on the
+# default scene. One value for both is what the runs chose, not a rule: the NCC spaces differ.
+MATCH_TEMPERATURE = {"simimappose": 0.015, "colormappose": 0.015}
 
 
 def match_covariance(ev: HealthEvidence, yaw_rad: float, temperature: float, offset_m: float) -> np.ndarray:

@@ -83,3 +83,48 @@ def test_the_window_of_probes_gives_the_evidence_its_curvature():
 def test_bad_temperature_is_a_validation_error():
     with pytest.raises(ValueError, match="match_temperature"):
         UncertaintyConfig(match_temperature=-1.0)
+
+
+def _peak(c: np.ndarray, h: np.ndarray):
+    """An NCC surface with its peak at c and curvature h (map frame)."""
+    return lambda p: 0.6 - 0.5 * (p - c) @ h @ (p - c)
+
+
+def _tracked_run(temperature: float, n: int = 60) -> list[HealthEvidence]:
+    """A tracker fed as a method feeds it (the spread it stated the frame before, at this temperature) over a
+    drive whose estimate walks away from the odometry, with a probed NCC peak every frame."""
+    from simimap.health import EvidenceTracker, MatchEvidence, largest_std_m
+
+    cfg = HealthConfig(probe_offset_m=OFFSET_M, match_window_s=5.0, motion_window_s=3.0)
+    tracker, stated_std_m, out = EvidenceTracker(cfg), math.nan, []
+    map_var = ce90_variance_m2(2.4)
+    for i in range(n):
+        t = 0.5 * i
+        odom = Pose2(2.0 * t, 0.0, 0.0)
+        pose = Pose2(2.0 * t + 0.02 * i**1.5, 0.1 * i, 0.05)  # walks away, faster and faster
+        centre, probes = _probes_of(_peak(np.array([pose.x_m, pose.y_m]), np.diag([0.01 + 0.001 * i, 0.03])), pose)
+        tracker.add_match(t, MatchEvidence(np.array([centre]), 1.0, centre, probes, 0.5))
+        cloud = np.eye(3) * (0.2 + 0.01 * i) ** 2  # isotropic: what the offline rebuild assumes
+        ev = tracker.evidence(t, pose, cloud, odom, 0.0, stated_std_m=stated_std_m)
+        out.append(ev)
+        stated_std_m = largest_std_m(stated_covariance(cloud, ev, pose, temperature, OFFSET_M, map_var))
+    return out
+
+
+def test_the_offline_rebuild_of_the_odometry_rule_matches_a_run_at_each_temperature():
+    """benchmarks/health_thresholds.py --temperature replays a method's health at another match temperature from
+    its recorded evidence: the rebuilt disagreement excess is the one a run at that temperature records."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from covariance_calibration import restated_odom_excess
+
+    recorded = _tracked_run(0.01)
+    run = {"evidence": recorded, "yaw_rad": np.full(len(recorded), 0.05)}
+    for t in (0.01, 0.03):
+        rebuilt = restated_odom_excess(run, t, ce90_variance_m2(2.4), OFFSET_M, 3.0, 3.0)
+        truth = [ev.odom_excess_m for ev in _tracked_run(t)]
+        np.testing.assert_allclose(rebuilt, truth, rtol=1e-9, atol=1e-9)
+    assert not np.allclose(restated_odom_excess(run, 0.03, ce90_variance_m2(2.4), OFFSET_M, 3.0, 3.0),
+                           [ev.odom_excess_m for ev in recorded])  # the temperature matters here
