@@ -37,12 +37,8 @@ from simimap.health import (
 from simimap.health import raw_health as health_rules
 from simimap.matching import NccMatcher
 from simimap.odometry_only import OdometryOnly, rigid_offset
-from simimap.particle_filter import (
-    PF_CONFIGS,
-    ParticleFilter,
-    ParticleFilterConfig,
-)
-from simimap.path_matching import PathMatcher, PathMatchingConfig, route_fusion_gain
+from simimap.particle_filter import PF_CONFIGS, ParticleFilter, ParticleFilterConfig
+from simimap.path_matching import PathMatcher, PathMatchingConfig, fused_with_filter
 from simimap.recovery import DeadReckoning, RecoveryConfig, dense_peaks, search_map, seed_particles
 from simimap.similarity.config import BevSimilarityConfig, SatSimilarityConfig  # torch-free
 from simimap.timing import StageTimer
@@ -186,6 +182,7 @@ class _MatchingMethod:
         self._wide = WideCheck(self.cfg.wide_check, self._route_distance if len(self.prior.route_xy_map_m) else None)
         self._health = HealthStateMachine(self.cfg.health)
         self._stated_std_m = float("nan")  # the largest 1-sigma of the last stated covariance (m)
+        self._relative_cov: np.ndarray | None = None  # the last stated covariance less the map's error (3,3)
         self._raw_health = Health.OK
         self._dead_reckoning = DeadReckoning(init_pose_map, t_s)
         self._t_search_s = -np.inf
@@ -215,7 +212,9 @@ class _MatchingMethod:
         self._raw_health = raw
         if self._odom_pose is not None:
             self._dead_reckoning.update(frame.t_s, pose, self._odom_pose, health is Health.OK)
-        stated = stated_covariance(cov, ev, pose, self._temperature, self.cfg.health.probe_offset_m, self._map_var_m2)
+        off = self.cfg.health.probe_offset_m  # against the map and its route, the map's own error left out:
+        self._relative_cov = stated_covariance(cov, ev, pose, self._temperature, off, 0.0)
+        stated = stated_covariance(cov, ev, pose, self._temperature, off, self._map_var_m2)
         self._stated_std_m = largest_std_m(stated)
         return Estimate(frame.t_s, pose, stated, health, evidence={**ev.as_row(), "reason": reason})
 
@@ -254,8 +253,7 @@ class _MatchingMethod:
                 t_s, pose, trusted=std <= self.cfg.path_matching.max_std_m, odom_pose=self._odom_pose
             )
             if corr is not None:
-                route_std = self.cfg.path_matching.route_error_std_m
-                corr = corr.scaled(route_fusion_gain(cov[:2, :2], corr.t_xy_m, route_std))
+                corr = fused_with_filter(corr, pose, cov if self._relative_cov is None else self._relative_cov)
                 self.pf.set_particles(corr.apply_to_particles(self.pf.state.particles), self.pf.state.weights)
                 self.path_matcher.apply_to_history(corr)
                 self._evidence.add_correction(t_s, corr)

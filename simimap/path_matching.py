@@ -49,9 +49,13 @@ class PathMatchingConfig(Config):
     degenerate_ratio: float = Field(0.15, ge=0.0, le=1.0)
     min_gain: float = Field(0.02, ge=0.0)  # relative overlap increase needed to apply a correction
     gain: float = Field(1.0, gt=0.0, le=1.0)  # fraction of the found correction applied
-    # the planned route's stated lateral accuracy (1 sigma, m): 0 = exact (the paper: the full correction); else
-    # the correction is fused as a measurement of that std with the filter's spread (route_fusion_gain)
+    # the planned route's stated lateral accuracy against the driven path (1 sigma, m) and the length over which
+    # that error stays alike (m, the std of a Gaussian autocorrelation kernel: a person's clicking error drifts
+    # slowly along the trail). 0 = exact (the paper: the full correction); else the correction is a measurement
+    # with the covariance the window's shape gives it (route_covariance: along a straight the route says little
+    # along the track), fused with the filter's own (fused_with_filter)
     route_error_std_m: float = Field(0.0, ge=0.0, le=50.0)
+    route_error_correlation_m: float = Field(30.0, gt=0.0, le=5000.0)
     tie_tolerance: float = Field(0.003, ge=0.0)  # shifts scoring within this fraction of the best are ties
     # estimates with a larger 1-sigma position spread restart the window
     max_std_m: float = Field(1.0, gt=0.0)
@@ -73,6 +77,8 @@ class PathCorrection:
     score_before: float
     score_after: float
     degenerate: bool
+    # (3,3) covariance of (t_x, t_y, dyaw) from the route's stated error (route_covariance); None: an exact route
+    route_cov: np.ndarray | None = None
 
     def apply_xy(self, xy: np.ndarray) -> np.ndarray:
         """(N,2) -> (N,2)."""
@@ -99,17 +105,40 @@ class PathCorrection:
         return dataclasses.replace(self, dyaw_rad=self.dyaw_rad * k, t_xy_m=self.t_xy_m * k)
 
 
-def route_fusion_gain(cov_xy_m2: np.ndarray, t_xy_m: np.ndarray, route_error_std_m: float) -> float:
-    """The Kalman gain of a path correction read as a position measurement along its own direction: the
-    filter's variance along the correction (cov_xy_m2 (2,2) m^2, its position covariance) over that variance plus
-    the route's (route_error_std_m^2). 1 for an exact route (route_error_std_m = 0) or a zero correction: a
-    confident filter moves little towards a route known to be a metre off, a spread-out one moves most of the way."""
-    n = float(np.hypot(*t_xy_m))
-    if route_error_std_m <= 0.0 or n < 1e-9:
-        return 1.0
-    u = np.asarray(t_xy_m, float) / n
-    var = max(float(u @ np.asarray(cov_xy_m2, float) @ u), 0.0)
-    return var / (var + route_error_std_m**2)
+def route_covariance(traj_xy_m: np.ndarray, center_xy_m: np.ndarray, std_m: float, correlation_m: float,
+                     counted: float = 1.0) -> np.ndarray:
+    """(3,3) covariance of the rigid fit (t_x, t_y, dyaw about center_xy_m) of the window (N,2) to a route whose
+    lateral error has std std_m, alike over correlation_m: the fit's information is that of least squares on the
+    lateral offsets (each segment's normal n and lever n . J (p - c) for the rotation), counted once per
+    correlation length (the errors of a Gaussian kernel of std l repeat over 2 sqrt(pi) l), times `counted` (the
+    window's share not counted by an earlier fit). A straight window gives no information along itself: that
+    direction's variance is vast, and a fusion leaves it to the filter."""
+    seg = np.diff(np.asarray(traj_xy_m, float), axis=0)
+    ds = np.hypot(seg[:, 0], seg[:, 1])
+    keep = ds > 1e-9
+    seg, ds = seg[keep], ds[keep]
+    mid = (np.asarray(traj_xy_m, float)[:-1][keep] + seg / 2) - center_xy_m
+    normal = np.stack([-seg[:, 1], seg[:, 0]], axis=1) / ds[:, None]
+    g = np.stack([normal[:, 0], normal[:, 1], normal[:, 1] * mid[:, 0] - normal[:, 0] * mid[:, 1]], axis=1)
+    info = counted * (g * ds[:, None]).T @ g / (std_m**2 * 2.0 * np.sqrt(np.pi) * correlation_m)
+    return np.linalg.inv(info + 1e-9 * np.eye(3))
+
+
+def fused_with_filter(corr: PathCorrection, pose: Pose2, filter_cov: np.ndarray) -> PathCorrection:
+    """The correction read as a measurement of the pose (its displacement of `pose`, covariance from
+    corr.route_cov) fused with the filter's (3,3) covariance of (x, y, yaw) against the map the route was drawn
+    on: the Kalman update, as a rigid move about the pose. A confident filter moves little; a direction the
+    window cannot see (along a straight) moves not at all. An exact route (route_cov None): the correction."""
+    if corr.route_cov is None:
+        return corr
+    r = np.array([pose.x_m, pose.y_m]) - corr.center_xy_m
+    lever = np.array([[1.0, 0.0, -r[1]], [0.0, 1.0, r[0]], [0.0, 0.0, 1.0]])  # (t, dyaw) -> the pose's move
+    z = lever @ np.array([*corr.t_xy_m, corr.dyaw_rad])
+    P = np.asarray(filter_cov, float)
+    gain = P @ np.linalg.inv(P + lever @ corr.route_cov @ lever.T)
+    move = gain @ z
+    return dataclasses.replace(corr, dyaw_rad=float(move[2]), center_xy_m=np.array([pose.x_m, pose.y_m]),
+                               t_xy_m=move[:2])
 
 
 def render_polyline(xy_m: np.ndarray, canvas: MapCanvas, width_px: int) -> np.ndarray:
@@ -325,6 +354,7 @@ class PathMatcher:
             self._t_last = float(t_s)
         if t_s - self._t_last < self.cfg.interval_s:
             return None
+        new = np.asarray(self._t) > self._t_last  # driven since the last fit (the window's part not yet counted)
         self._t_last = float(t_s)
         if use_odom:
             now = self._odom[-1]
@@ -332,11 +362,18 @@ class PathMatcher:
         else:
             xy = np.asarray(self._xy)
         traj = _trim_window(xy, self.cfg.window_m)
-        if len(traj) < 3 or np.sum(np.linalg.norm(np.diff(traj, axis=0), axis=1)) < self.cfg.min_window_m:
+        length_m = float(np.sum(np.linalg.norm(np.diff(traj, axis=0), axis=1)))
+        if len(traj) < 3 or length_m < self.cfg.min_window_m:
             return None
         corr = align_trajectory(traj, self.route, self.cfg)
         if corr.dyaw_rad == 0.0 and not np.any(corr.t_xy_m):
             return None
+        if self.cfg.route_error_std_m > 0:
+            fresh = xy[max(int(np.argmax(new)) - 1, 0):] if new.any() else xy[-1:]
+            counted = min(float(np.sum(np.linalg.norm(np.diff(fresh, axis=0), axis=1))) / length_m, 1.0)
+            corr = dataclasses.replace(corr, route_cov=route_covariance(
+                traj, corr.center_xy_m, self.cfg.route_error_std_m, self.cfg.route_error_correlation_m,
+                max(counted, 1e-3)))
         self.corrections.append(corr)
         log.debug(
             "path matching at t=%.1f s: dyaw %.2f deg, t (%.2f, %.2f) m, degenerate %s",

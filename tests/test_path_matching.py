@@ -128,17 +128,41 @@ def test_odometry_shaped_window():
         PathMatcher(route, cfg).update(0.0, est)
 
 
-def test_route_fusion_gain_weighs_the_filter_against_the_route():
-    from simimap.path_matching import route_fusion_gain
+def test_the_route_says_nothing_along_a_straight_and_its_error_once_per_correlation_length():
+    from simimap.path_matching import route_covariance
 
-    t = np.array([2.0, 0.0])
-    assert route_fusion_gain(np.diag([0.25, 0.25]), t, 0.0) == 1.0  # an exact route: the full correction
-    # the filter's variance along the correction (x: 0.25 m^2) against the route's 1 m^2: 0.2
-    assert route_fusion_gain(np.diag([0.25, 9.0]), t, 1.0) == pytest.approx(0.25 / 1.25)
-    # a spread-out filter moves most of the way, a confident one hardly
-    assert route_fusion_gain(np.diag([16.0, 0.01]), t, 1.0) > 0.9
-    assert route_fusion_gain(np.diag([1e-3, 16.0]), t, 1.0) < 0.01
-    assert route_fusion_gain(np.diag([1.0, 1.0]), np.zeros(2), 1.0) == 1.0
+    straight = np.column_stack([np.arange(0.0, 150.5, 0.5), np.zeros(301)])  # 150 m east
+    cov = route_covariance(straight, straight.mean(axis=0), 0.8, 30.0)
+    # across: 0.8 m of error, alike over 2 sqrt(pi) 30 = 106 m, so 150 m of window count 1.41 times
+    assert cov[1, 1] == pytest.approx(0.8**2 * 2 * np.sqrt(np.pi) * 30.0 / 150.0, rel=1e-3)
+    assert cov[0, 0] > 1e6  # along: nothing
+    # the rotation about the window's middle: the lever arm of every metre of it
+    assert cov[2, 2] == pytest.approx(0.8**2 * 2 * np.sqrt(np.pi) * 30.0 / (2 * 75.0**3 / 3), rel=1e-2)
+    bend = np.vstack([straight, np.column_stack([np.full(150, 150.0), np.arange(1.0, 151.0)])])  # then 150 m north
+    both = route_covariance(bend, bend.mean(axis=0), 0.8, 30.0)
+    assert both[0, 0] < 1.0 and both[1, 1] < 1.0  # a corner pins both directions
+
+
+def test_a_route_correction_is_fused_with_the_filter_as_a_kalman_update():
+    from simimap.path_matching import fused_with_filter, route_covariance
+
+    straight = np.column_stack([np.arange(0.0, 150.5, 0.5), np.zeros(301)])
+    center = straight.mean(axis=0)
+    pose = Pose2(75.0, 0.0, 0.0)  # at the window's centre: the rotation does not move it
+    exact = PathCorrection(0.0, center, np.array([3.0, 1.0]), 0.5, 0.9, False)
+    assert fused_with_filter(exact, pose, np.eye(3)) is exact  # an exact route: the whole correction
+    corr = PathCorrection(0.0, center, np.array([3.0, 1.0]), 0.5, 0.9, False,
+                          route_covariance(straight, center, 0.8, 30.0))
+    r_yy = corr.route_cov[1, 1]
+    for p_m2 in (0.04, 1.0, 100.0):
+        fused = fused_with_filter(corr, pose, np.diag([p_m2, p_m2, 1e-6]))
+        moved = fused.apply_to_pose(pose)
+        assert abs(moved.x_m - pose.x_m) < 1e-3  # the straight window cannot move the pose along itself
+        assert moved.y_m - pose.y_m == pytest.approx(p_m2 / (p_m2 + r_yy), rel=1e-3)  # across: the Kalman gain
+        assert abs(fused.dyaw_rad) < 1e-6
+    # at the window's end the rotation's uncertainty (its lever arm) adds to the lateral one: a smaller move
+    end = fused_with_filter(corr, Pose2(150.0, 0.0, 0.0), np.diag([1.0, 1.0, 1e-2]))
+    assert 0 < end.apply_to_pose(Pose2(150.0, 0.0, 0.0)).y_m < 1.0 / (1.0 + r_yy)
 
 
 def test_scaled_correction_moves_a_fraction_of_the_way():
@@ -150,3 +174,28 @@ def test_scaled_correction_moves_a_fraction_of_the_way():
     assert half[0, 2] == pytest.approx(0.3 + 0.01)
     np.testing.assert_allclose(corr.scaled(0.0).apply_to_particles(p), p)
     assert np.linalg.norm(half[0, :2] - p[0, :2]) < np.linalg.norm(full[0, :2] - p[0, :2])
+
+
+def test_each_metre_of_route_counts_once_over_overlapping_windows():
+    """With a stated route error, a fit's information is that of the window's part driven since the previous fit
+    (consecutive windows share most of their metres): its covariance grows by the window over the new part."""
+    route = _curvy_route()
+    cfg = PathMatchingConfig(interval_s=2.0, window_m=120.0, min_window_m=30.0, trajectory_source="odometry",
+                             route_error_std_m=0.8)
+    pm = PathMatcher(route, cfg)
+    fits = []
+    for i in range(0, 400):
+        s = 60.0 + 0.5 * i
+        y = np.interp(s, route[:, 0], route[:, 1])
+        y2 = np.interp(s + 0.5, route[:, 0], route[:, 1])
+        truth = Pose2(s, y, float(np.arctan2(y2 - y, 0.5)))
+        c = pm.update(i * 0.1, Pose2(s, y + 2.0, truth.yaw_rad), odom_pose=truth)
+        if c is not None:
+            fits.append(c)
+    assert len(fits) >= 3 and all(c.route_cov is not None for c in fits)
+    from simimap.path_matching import route_covariance
+
+    last = fits[-1]  # 2 s at 5 m/s: 10 m new of the 120 m window
+    whole = route_covariance(np.array([[60.0 + 0.5 * k, np.interp(60.0 + 0.5 * k, route[:, 0], route[:, 1])]
+                                       for k in range(0, 400)]), last.center_xy_m, 0.8, 30.0)
+    assert np.trace(last.route_cov[:2, :2]) > 5 * np.trace(whole[:2, :2])
