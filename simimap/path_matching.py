@@ -53,7 +53,8 @@ class PathMatchingConfig(Config):
     # that error stays alike (m, the std of a Gaussian autocorrelation kernel: a person's clicking error drifts
     # slowly along the trail). 0 = exact (the paper: the full correction); else the correction is a measurement
     # with the covariance the window's shape gives it (route_covariance: along a straight the route says little
-    # along the track), fused with the filter's own (fused_with_filter)
+    # along the track), fused with the filter's own (fused_with_filter). Off by default: with 0.8 m and 0.2 m
+    # SimiMapPose was worse on every tuning drive it holds on (session 15, benchmarks/README.md)
     route_error_std_m: float = Field(0.0, ge=0.0, le=50.0)
     route_error_correlation_m: float = Field(30.0, gt=0.0, le=5000.0)
     tie_tolerance: float = Field(0.003, ge=0.0)  # shifts scoring within this fraction of the best are ties
