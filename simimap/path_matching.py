@@ -101,10 +101,6 @@ class PathCorrection:
     def apply_to_pose(self, pose: Pose2) -> Pose2:
         return Pose2.from_array(self.apply_to_particles(pose.as_array()[None])[0])
 
-    def scaled(self, k: float) -> PathCorrection:
-        """The same correction, k times as large (rotation and translation; 0 <= k <= 1)."""
-        return dataclasses.replace(self, dyaw_rad=self.dyaw_rad * k, t_xy_m=self.t_xy_m * k)
-
 
 def route_covariance(traj_xy_m: np.ndarray, center_xy_m: np.ndarray, std_m: float, correlation_m: float,
                      counted: float = 1.0) -> np.ndarray:

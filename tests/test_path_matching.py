@@ -165,17 +165,6 @@ def test_a_route_correction_is_fused_with_the_filter_as_a_kalman_update():
     assert 0 < end.apply_to_pose(Pose2(150.0, 0.0, 0.0)).y_m < 1.0 / (1.0 + r_yy)
 
 
-def test_scaled_correction_moves_a_fraction_of_the_way():
-    from simimap.path_matching import PathCorrection
-
-    corr = PathCorrection(0.02, np.array([10.0, 5.0]), np.array([1.0, -2.0]), 0.5, 0.7, False)
-    p = np.array([[12.0, 7.0, 0.3]])
-    full, half = corr.apply_to_particles(p), corr.scaled(0.5).apply_to_particles(p)
-    assert half[0, 2] == pytest.approx(0.3 + 0.01)
-    np.testing.assert_allclose(corr.scaled(0.0).apply_to_particles(p), p)
-    assert np.linalg.norm(half[0, :2] - p[0, :2]) < np.linalg.norm(full[0, :2] - p[0, :2])
-
-
 def test_each_metre_of_route_counts_once_over_overlapping_windows():
     """With a stated route error, a fit's information is that of the window's part driven since the previous fit
     (consecutive windows share most of their metres): its covariance grows by the window over the new part."""
