@@ -188,3 +188,23 @@ def test_each_metre_of_route_counts_once_over_overlapping_windows():
     whole = route_covariance(np.array([[60.0 + 0.5 * k, np.interp(60.0 + 0.5 * k, route[:, 0], route[:, 1])]
                                        for k in range(0, 400)]), last.center_xy_m, 0.8, 30.0)
     assert np.trace(last.route_cov[:2, :2]) > 5 * np.trace(whole[:2, :2])
+
+
+def test_route_bias_is_how_far_the_route_moves_a_vehicle_that_knows_where_it_is():
+    """benchmarks/route_bias.py: path matching on the true path's own windows; an exact route leaves it in place,
+    a route drawn 2 m north of the trail moves it 2 m north."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from route_bias import moves_m
+
+    route = _curvy_route()
+    s = np.arange(40.0, 360.0, 0.5)
+    truth = np.column_stack([s, np.interp(s, route[:, 0], route[:, 1])])
+    t = np.arange(len(s)) * 0.1
+    cfg = PathMatchingConfig()
+    exact = moves_m(truth, t, route, cfg)
+    assert len(exact) > 10 and np.abs(exact[:, 1:]).max() < 0.3
+    north = moves_m(truth, t, route + [0.0, 2.0], cfg)
+    np.testing.assert_allclose(np.median(north[:, 1:], axis=0), [0.0, 2.0], atol=0.3)
