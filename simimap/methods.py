@@ -212,8 +212,9 @@ class _MatchingMethod:
         self._raw_health = raw
         if self._odom_pose is not None:
             self._dead_reckoning.update(frame.t_s, pose, self._odom_pose, health is Health.OK)
-        off = self.cfg.health.probe_offset_m  # against the map and its route, the map's own error left out:
-        self._relative_cov = stated_covariance(cov, ev, pose, self._temperature, off, 0.0)
+        off = self.cfg.health.probe_offset_m
+        if self.cfg.path_matching.route_error_std_m > 0:  # the fusion weighs the route against the map-relative one
+            self._relative_cov = stated_covariance(cov, ev, pose, self._temperature, off, 0.0)
         stated = stated_covariance(cov, ev, pose, self._temperature, off, self._map_var_m2)
         self._stated_std_m = largest_std_m(stated)
         return Estimate(frame.t_s, pose, stated, health, evidence={**ev.as_row(), "reason": reason})
