@@ -7,7 +7,8 @@ the per-method table and the error-against-distance plot:
     simimap sweep results/worlds_tuning/suite.toml --out results/worlds_tuning/runs --workers 2
     python benchmarks/worlds_report.py results/worlds_tuning/runs
 
-(`--max-duration S` stops every drive after S simulated seconds, written into each scenario's
+(`--preset paper` writes the paper's filter, `METHOD_PRESETS["paper"]`, into every run: the same worlds, reported
+beside the tuned default.) (`--max-duration S` stops every drive after S simulated seconds, written into each scenario's
 `drive.max_duration_s`, for a quick check.)
 
 Every parameter choice of the localizer (particle filter, NCC, path matching, similarity) is made on the TUNING
@@ -159,20 +160,26 @@ def world_scenario(seed: int, max_duration_s: float | None = None) -> Scenario:
     return validate_scenario(draw_world(seed, max_duration_s), source=f"benchmarks/worlds.py draw_world({seed})")
 
 
-def suite_data(name: str, scene_paths: dict[str, Path]) -> dict[str, Any]:
+def suite_data(name: str, scene_paths: dict[str, Path], preset: str = "tuned") -> dict[str, Any]:
     """A sweep suite (benchmarks/suites/ format) with one run per world: label -> its scenario TOML path.
 
-    The paths are written absolute, so the sweep finds them from any working directory."""
+    The paths are written absolute, so the sweep finds them from any working directory. `preset` names the matching
+    methods' configuration in every run (simimap.methods.METHOD_PRESETS, as `simimap run --preset`)."""
+    from simimap.methods import METHOD_PRESETS
+
+    if preset not in METHOD_PRESETS:
+        raise ValueError(f"unknown preset {preset!r}: use one of {sorted(METHOD_PRESETS)}")
     return {
         "name": name,
-        "runs": [{"label": label, "scene": str(Path(path).resolve()), "method": "all"}
+        "runs": [{"label": label, "scene": str(Path(path).resolve()), "method": "all", "preset": preset}
                  for label, path in scene_paths.items()],
     }
 
 
 def write_worlds(set_name: str, n: int, out_dir: Path, max_duration_s: float | None = None,
-                 force: bool = False) -> tuple[Path, list[Path]]:
-    """Write out_dir/scenes/<label>.toml for the first n seeds of a set and out_dir/suite.toml naming them.
+                 force: bool = False, preset: str = "tuned") -> tuple[Path, list[Path]]:
+    """Write out_dir/scenes/<label>.toml for the first n seeds of a set and out_dir/suite.toml naming them (every
+    run with the methods' `preset`, see suite_data).
 
     Returns (suite path, scenario paths). A non-empty out_dir needs force=True (results are never mixed)."""
     if set_name not in SEED_SETS:
@@ -195,7 +202,8 @@ def write_worlds(set_name: str, n: int, out_dir: Path, max_duration_s: float | N
         path.write_text(header + tomli_w.dumps(data), encoding="utf-8")
         paths[data["name"]] = path
     short = f", drives cut at {max_duration_s:g} s" if max_duration_s is not None else ""
-    suite = suite_data(f"benchmark worlds: {set_name} set, {n} of {len(seeds)}{short}", paths)
+    suite = suite_data(f"benchmark worlds: {set_name} set, {n} of {len(seeds)}{short}, preset {preset}", paths,
+                       preset)
     suite_path = out_dir / "suite.toml"
     suite_path.write_text(
         "# written by benchmarks/worlds.py; run it with\n"
@@ -222,9 +230,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-duration", type=float, default=None, metavar="S",
                     help="stop every drive after S simulated seconds (drive.max_duration_s)")
     ap.add_argument("--force", action="store_true", help="write into a non-empty --out")
+    ap.add_argument("--preset", choices=("tuned", "paper"), default="tuned",
+                    help="the matching methods' configuration in every run (as simimap run --preset)")
     args = ap.parse_args(argv)
     try:
-        suite_path, paths = write_worlds(args.set_name, args.n, Path(args.out), args.max_duration, args.force)
+        suite_path, paths = write_worlds(args.set_name, args.n, Path(args.out), args.max_duration, args.force,
+                                         args.preset)
         check_written(paths)
     except ValueError as err:  # ScenarioError is a ValueError
         print(f"worlds.py: error: {err}", file=sys.stderr)

@@ -23,6 +23,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from simimap.atomic import check_out_dir, read_marker, staged_dir, write_marker
+from simimap.config import merge_nested
 from simimap.results import MethodMetrics
 from testbed.sources import ScenarioOverrides
 
@@ -37,24 +38,31 @@ class SweepError(ValueError):
 
 
 class SweepRun(ScenarioOverrides):
-    """One run of a sweep suite: a scene (default: the suite's), the methods, scenario overrides, and keys of the
-    matching methods' config (simimap.methods.MethodConfig, nested tables merged key by key: `[runs.method_config]
-    recovery = {enabled = true}`)."""
+    """One run of a sweep suite: a scene (default: the suite's), the methods, scenario overrides, the matching
+    methods' preset (simimap.methods.METHOD_PRESETS, as `simimap run --preset`) and keys of their config over it
+    (simimap.methods.MethodConfig, nested tables merged key by key: `[runs.method_config] recovery = {enabled =
+    true}`)."""
 
     label: str = Field(pattern=LABEL_PATTERN)
     scene: str | None = None  # defaults to the suite's scene
     method: str = "all"
+    preset: str = "tuned"
     method_config: dict[str, Any] | None = None
 
     def pipeline_overrides(self) -> dict[str, Any] | None:
-        """The PipelineConfig overrides of method_config: the whole method section it gives (validated; a bad key
-        raises ValueError naming it)."""
-        if not self.method_config:
+        """The PipelineConfig overrides of preset and method_config: the whole method section they give (validated;
+        an unknown preset or a bad key raises ValueError naming it). None: the defaults (the tuned preset)."""
+        from simimap.methods import METHOD_PRESETS
+
+        if self.preset not in METHOD_PRESETS:
+            raise ValueError(f"preset {self.preset!r} is not one of {sorted(METHOD_PRESETS)}")
+        if not self.method_config and self.preset == "tuned":
             return None
         from testbed.experiment import pipeline_config
 
+        base = {} if self.preset == "tuned" else METHOD_PRESETS[self.preset].model_dump(mode="json")
         try:
-            cfg = pipeline_config(False, {"method": self.method_config})
+            cfg = pipeline_config(False, {"method": merge_nested(base, self.method_config or {})})
         except ValidationError as err:
             raise ValueError(f"method_config: {_validation_message(err)}") from None
         return {"method": cfg.method.model_dump(mode="json")}

@@ -313,6 +313,15 @@ def test_a_suite_run_sets_method_config_keys_and_a_bad_one_is_named(tmp_path):
     assert method["recovery"]["enabled"] is True and method["recovery"]["radius_m"] == 30.0
     assert method["recovery"]["retry_s"] == RecoveryConfig().retry_s and method["pf_preset"] == "sharp"
     assert SweepRun(label="r").pipeline_overrides() is None
+    # preset = "paper" is --preset paper; method_config keys go over it
+    from simimap.methods import METHOD_PRESETS, MethodConfig
+
+    paper = SweepRun(label="r", preset="paper", method_config={"recovery": {"radius_m": 30.0}})
+    expected = METHOD_PRESETS["paper"].model_copy(
+        update={"recovery": METHOD_PRESETS["paper"].recovery.model_copy(update={"radius_m": 30.0})})
+    assert MethodConfig.model_validate(paper.pipeline_overrides()["method"]) == expected
+    with pytest.raises(ValueError, match="preset 'fast'"):
+        SweepRun(label="r", preset="fast").pipeline_overrides()
     bad = tmp_path / "suite.toml"
     bad.write_text('name = "x"\nscene = "smoke"\n[[runs]]\nlabel = "a"\nmethod = "odometry"\n'
                    'method_config = { recovery = { radius_m = -1.0 } }\n')

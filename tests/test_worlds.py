@@ -128,6 +128,23 @@ def test_cli_writes_loadable_scenes_and_a_sweep_suite(tmp_path, capsys):
     assert "not empty" in capsys.readouterr().err
 
 
+def test_paper_preset_suite_resolves_to_the_papers_filter(tmp_path):
+    from simimap.methods import METHOD_PRESETS
+    from testbed.sweep import plan_sweep
+
+    tuned, _ = worlds.write_worlds("tuning", 2, tmp_path / "tuned")
+    paper, _ = worlds.write_worlds("tuning", 2, tmp_path / "paper", preset="paper")
+    _, tuned_plan = plan_sweep(tuned)
+    _, paper_plan = plan_sweep(paper)
+    for t, p in zip(tuned_plan, paper_plan, strict=True):
+        assert t.run.label == p.run.label and Path(t.scene).read_text() == Path(p.scene).read_text()  # same worlds
+        assert t.run.preset == "tuned" and t.run.pipeline_overrides() is None
+        assert p.run.pipeline_overrides() == {"method": METHOD_PRESETS["paper"].model_dump(mode="json")}
+        assert p.key != t.key  # a resumed sweep never mistakes one preset's results for the other's
+    with pytest.raises(ValueError, match="unknown preset"):
+        worlds.write_worlds("tuning", 1, tmp_path / "bad", preset="fast")
+
+
 # ------------------------------------------------------------------------------------------------ the report
 
 
