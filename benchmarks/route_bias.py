@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 def moves_m(truth_xy_m: np.ndarray, truth_t_s: np.ndarray, route_xy_m: np.ndarray, cfg) -> np.ndarray:
     """(K,3) [t_s, dx_m, dy_m]: every cfg.interval_s, the move path matching gives the true pose (the window's
     end) from the last cfg.window_m of the true path."""
-    from simimap.path_matching import _trim_window, align_trajectory
+    from simimap.path_matching import fit_window
     from simimap.types import Pose2
 
     out, t_next = [], truth_t_s[0] + cfg.interval_s
@@ -33,10 +33,10 @@ def moves_m(truth_xy_m: np.ndarray, truth_t_s: np.ndarray, route_xy_m: np.ndarra
         if t < t_next:
             continue
         t_next = t + cfg.interval_s
-        window = _trim_window(truth_xy_m[: i + 1], cfg.window_m)
-        if len(window) < 3 or np.sum(np.hypot(*np.diff(window, axis=0).T)) < cfg.min_window_m:
+        fit = fit_window(truth_xy_m[: i + 1], route_xy_m, cfg)
+        if fit is None:
             continue
-        corr = align_trajectory(window, route_xy_m, cfg)
+        corr = fit[0]
         end = Pose2(*truth_xy_m[i], 0.0)
         moved = corr.apply_to_pose(end)
         out.append((float(t), moved.x_m - end.x_m, moved.y_m - end.y_m))

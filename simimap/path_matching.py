@@ -308,6 +308,18 @@ def _refine_peak(
     return t, degenerate, on_edge
 
 
+def fit_window(
+    xy_m: np.ndarray, route_xy_m: np.ndarray, cfg: PathMatchingConfig
+) -> tuple[PathCorrection, np.ndarray] | None:
+    """The correction that aligns the last cfg.window_m of a trajectory (N,2 map metres, oldest first) to the route,
+    with the window it used; None while the window is shorter than cfg.min_window_m (or under 3 points). The
+    correction may be the identity (no better placement found)."""
+    traj = _trim_window(xy_m, cfg.window_m)
+    if len(traj) < 3 or float(np.sum(np.linalg.norm(np.diff(traj, axis=0), axis=1))) < cfg.min_window_m:
+        return None
+    return align_trajectory(traj, route_xy_m, cfg), traj
+
+
 class PathMatcher:
     """Keeps the estimated trajectory and aligns its recent window to the planned route every interval_s."""
 
@@ -358,14 +370,14 @@ class PathMatcher:
             xy = np.array([[q.x_m, q.y_m] for q in (pose.compose(now.between(o)) for o in self._odom)])
         else:
             xy = np.asarray(self._xy)
-        traj = _trim_window(xy, self.cfg.window_m)
-        length_m = float(np.sum(np.linalg.norm(np.diff(traj, axis=0), axis=1)))
-        if len(traj) < 3 or length_m < self.cfg.min_window_m:
+        fit = fit_window(xy, self.route, self.cfg)
+        if fit is None:
             return None
-        corr = align_trajectory(traj, self.route, self.cfg)
+        corr, traj = fit
         if corr.dyaw_rad == 0.0 and not np.any(corr.t_xy_m):
             return None
         if self.cfg.route_error_std_m > 0:
+            length_m = float(np.sum(np.linalg.norm(np.diff(traj, axis=0), axis=1)))
             fresh = xy[max(int(np.argmax(new)) - 1, 0):] if new.any() else xy[-1:]
             counted = min(float(np.sum(np.linalg.norm(np.diff(fresh, axis=0), axis=1))) / length_m, 1.0)
             corr = dataclasses.replace(corr, route_cov=route_covariance(
