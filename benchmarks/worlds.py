@@ -7,9 +7,9 @@ the per-method table and the error-against-distance plot:
     simimap sweep results/worlds_tuning/suite.toml --out results/worlds_tuning/runs --workers 2
     python benchmarks/worlds_report.py results/worlds_tuning/runs
 
-(`--preset paper` writes the paper's filter, `METHOD_PRESETS["paper"]`, into every run: the same worlds, reported
-beside the tuned default.) (`--max-duration S` stops every drive after S simulated seconds, written into each scenario's
-`drive.max_duration_s`, for a quick check.)
+(`--max-duration S` stops every drive after S simulated seconds, written into each scenario's
+`drive.max_duration_s`, for a quick check. `--preset paper` writes the paper's filter, `METHOD_PRESETS["paper"]`,
+into every run: the same worlds, reported beside the tuned default.)
 
 Every parameter choice of the localizer (particle filter, NCC, path matching, similarity) is made on the TUNING
 worlds only; the README reports the TEST worlds, and the tests and CI never generate or run a TEST world (they may
