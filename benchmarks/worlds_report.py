@@ -6,7 +6,7 @@ RUNS_DIR is a sweep's output folder (`simimap sweep SUITE --out RUNS_DIR`, suite
 RUNS_DIR/<world>/<method>/{metrics.json, estimate.tum, groundtruth.tum, config.toml} (or RUNS_DIR/<world>/ itself
 for a one-method run). Writes into --out (default RUNS_DIR):
 
-- worlds_report.md: a header (git commit of this checkout, the machine's core count, the realism profile), the
+- worlds_report.md: a header (the git commit the runs recorded, the machine's core count, the realism profile), the
   aggregate table per method (median, p90 and worst ATE and LPE over worlds; mean fraction of frames within 3 m
   and 5 m; the worst world's within-5 m fraction; mean and worst lost fraction, from metrics.json
   `health_fraction.lost`; divergences), the worlds' conditions, and the per-world table;
@@ -23,7 +23,6 @@ import argparse
 import json
 import math
 import os
-import subprocess
 import sys
 import tomllib
 from collections.abc import Sequence
@@ -130,15 +129,17 @@ def error_along_distance(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([[0.0], np.cumsum(step_m)]), err
 
 
-def _git_commit() -> str:
-    try:
-        head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, check=True, timeout=30).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, check=True, timeout=30).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown (no git)"
-    return head + (" (uncommitted changes)" if dirty else "")
+def _commit(results: Sequence[WorldResult]) -> str:
+    """The commit(s) the runs' markers record (simimap.atomic.write_marker); runs older than that record none, and
+    then this checkout's commit is named as such."""
+    from simimap.atomic import code_commit, read_marker
+
+    found = set()
+    for r in results:
+        marker = read_marker(r.run_dir) or read_marker(r.run_dir.parent) or {}
+        if marker.get("commit"):
+            found.add(str(marker["commit"]))
+    return ", ".join(sorted(found)) if found else f"{code_commit()} (this checkout's; the runs record none)"
 
 
 def _profiles(results: Sequence[WorldResult]) -> str:
@@ -173,7 +174,7 @@ def markdown(results: Sequence[WorldResult], agg: dict[str, dict[str, float | in
     """The report: header line, aggregate table, conditions per world, per-world results."""
     worlds = sorted({r.world for r in results})
     cut = sorted({r.scenario.get("drive", {}).get("max_duration_s") for r in results} - {None})
-    head = (f"commit {_git_commit()}; {os.cpu_count()} cores (os.cpu_count); realism profile: {_profiles(results)}; "
+    head = (f"commit {_commit(results)}; {os.cpu_count()} cores (os.cpu_count); realism profile: {_profiles(results)}; "
             f"{len(worlds)} world{'s' if len(worlds) != 1 else ''}")
     if cut:
         head += f"; drives cut at {', '.join(f'{c:g}' for c in cut)} s"
@@ -268,7 +269,7 @@ def write_report(runs_dir: Path, out_dir: Path | None = None) -> tuple[str, Path
     md_path.write_text(md + f"\n![error against distance]({PLOT_PNG})\n", encoding="utf-8")
     json_path = out_dir / REPORT_JSON
     json_path.write_text(json.dumps(_json_safe({
-        "commit": _git_commit(), "cores": os.cpu_count(), "title": title, "aggregate": agg,
+        "commit": _commit(results), "cores": os.cpu_count(), "title": title, "aggregate": agg,
         "worlds": [{"world": r.world, "method": r.method, **{k: r.metrics.get(k) for k in (
             "distance_m", "ate_m", "lpe_m", "max_error_m", "within_3m", "within_5m", "diverged")},
             "lost": _lost(r.metrics)} for r in results],

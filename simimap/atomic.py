@@ -1,15 +1,17 @@
 """Finished output lands whole: a folder written beside its destination replaces it in one rename.
 
 Every results folder this project writes carries a marker file (RESULT_MARKER: JSON with the format, the code
-version, the command and the resolved config's key), so that a later `--force` replaces only a folder that is
+version and commit, the command and the resolved config's key), so that a later `--force` replaces only a folder that is
 known to be ours, never a user's folder that merely exists at that path.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import shutil
+import subprocess
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -18,6 +20,9 @@ from typing import Any
 
 RESULT_MARKER = ".simimap-result"
 MARKER_FORMAT = "simimap-result"
+# "$Format:%h$" in the repository; `git archive` writes the commit into it (.gitattributes: export-subst), so a tree
+# exported without its .git still says which code it is
+ARCHIVE_COMMIT_FILE = Path(__file__).with_name("COMMIT")
 
 
 def move_into_place(done: Path, path: Path) -> None:
@@ -42,6 +47,32 @@ def code_version() -> str:
         return "(not installed)"
 
 
+@functools.cache
+def code_commit() -> str:
+    """The git commit of the code that runs: its checkout's HEAD ("+dirty" when tracked files differ from it), else
+    the commit `git archive` wrote into ARCHIVE_COMMIT_FILE, else "unknown"."""
+    root = str(Path(__file__).resolve().parents[1])
+    try:
+        head = subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              timeout=30)
+        if head.returncode == 0:
+            dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--untracked-files=no"],
+                                   capture_output=True, text=True, timeout=30).stdout.strip()
+            return head.stdout.strip() + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return archived_commit(ARCHIVE_COMMIT_FILE)
+
+
+def archived_commit(path: Path) -> str:
+    """The commit a `git archive` export wrote into `path`; "unknown" while it still holds the placeholder."""
+    try:
+        text = path.read_text(encoding="utf-8").strip()
+    except OSError:
+        return "unknown"
+    return text if text and not text.startswith("$Format") else "unknown"
+
+
 def config_key(config: dict[str, Any]) -> str:
     """A hash of a resolved config (JSON types) and the code version: equal keys mean the same run would be
     repeated (sweep --resume skips it)."""
@@ -61,7 +92,8 @@ def read_marker(folder: Path) -> dict[str, Any] | None:
 
 def write_marker(folder: Path, command: str, key: str | None = None) -> Path:
     """Mark `folder` as a results folder of this project (what wrote it, and the key of its resolved config)."""
-    doc = {"format": MARKER_FORMAT, "version": code_version(), "command": command, "config_key": key}
+    doc = {"format": MARKER_FORMAT, "version": code_version(), "commit": code_commit(), "command": command,
+           "config_key": key}
     p = folder / RESULT_MARKER
     p.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
     return p

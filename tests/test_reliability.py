@@ -1,13 +1,16 @@
 """Issue 16: results land whole and only replace this project's own folders; a sweep validates every run before
 the first starts and resumes by the resolved config's key. The real CLI, in process."""
 
+import io
 import json
 import shutil
+import subprocess
+import tarfile
 from pathlib import Path
 
 import pytest
 
-from simimap.atomic import RESULT_MARKER, read_marker
+from simimap.atomic import RESULT_MARKER, archived_commit, code_commit, read_marker
 from simimap.results import MethodMetrics
 from testbed.cli import main
 
@@ -36,6 +39,7 @@ def test_results_carry_the_marker_and_force_replaces_them_whole(tiny_log, tmp_pa
     assert rc == 0, err
     marker = read_marker(out)
     assert marker is not None and marker["command"].startswith("simimap replay") and marker["config_key"]
+    assert marker["commit"] == code_commit()  # the code that wrote it
     # a clean recording: the entry audit drops nothing and metrics.json keeps the contract's keys
     assert MethodMetrics.read(out).input_skipped == {}
     assert "input_skipped" not in json.loads((out / "metrics.json").read_text())
@@ -47,6 +51,22 @@ def test_results_carry_the_marker_and_force_replaces_them_whole(tiny_log, tmp_pa
     assert not (out / "stale.txt").exists() and (out / "metrics.json").is_file()  # replaced whole, not merged
     assert read_marker(out)["config_key"] == marker["config_key"]  # same log, same config: same key
     assert _siblings(out) == []
+
+
+def test_a_tree_exported_without_git_still_names_its_commit(tmp_path):
+    """simimap/COMMIT holds git's export-subst placeholder: `git archive` writes the commit into it."""
+    root = Path(__file__).resolve().parents[1]
+    assert archived_commit(root / "simimap" / "COMMIT") == "unknown"  # the placeholder, in a checkout
+    assert archived_commit(tmp_path / "missing") == "unknown"
+    (tmp_path / "COMMIT").write_text("1a2b3c4\n")
+    assert archived_commit(tmp_path / "COMMIT") == "1a2b3c4"
+    head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    archive = subprocess.run(["git", "-C", str(root), "archive", "HEAD", "simimap/COMMIT"], capture_output=True)
+    if head.returncode != 0 or archive.returncode != 0:
+        pytest.skip("not a git checkout")
+    member = tarfile.open(fileobj=io.BytesIO(archive.stdout)).extractfile("simimap/COMMIT")
+    assert member.read().decode().strip() == head.stdout.strip()
+    assert code_commit().split("+")[0] == head.stdout.strip()
 
 
 def test_force_refuses_a_folder_without_the_marker(tiny_log, tmp_path, capsys):

@@ -205,6 +205,21 @@ def test_report_aggregates_match_the_hand_computed_ones(sweep_folder):
         assert a["diverged"] == 1 + int(real["diverged"])  # 20 m to the end diverges; 2 m does not
 
 
+def test_report_names_the_commit_the_runs_recorded(sweep_folder, tmp_path):
+    from simimap.atomic import write_marker
+
+    runs = tmp_path / "runs"
+    shutil.copytree(sweep_folder, runs)
+    marker = write_marker(runs / "a_real", "simimap sweep")  # the world folder's marker, as a sweep writes it
+    recorded = json.loads(marker.read_text())["commit"]
+    assert recorded and recorded != "unknown"  # the tests run from a git checkout
+    for world in ("b_2m", "c_20m"):
+        doc = json.loads(marker.read_text()) | {"commit": "abc1234"}
+        (runs / world / ".simimap-result").write_text(json.dumps(doc))
+    md = report.markdown(report.collect(runs), report.aggregate(report.collect(runs)))
+    assert f"commit {', '.join(sorted({recorded, 'abc1234'}))};" in md
+
+
 def test_error_curves_come_from_the_trajectories(sweep_folder):
     for method in METHODS:
         dist_m, err_m = report.error_along_distance(sweep_folder / "b_2m" / method)
@@ -225,8 +240,9 @@ def test_report_files_header_and_tables(sweep_folder, tmp_path):
     md, md_path, json_path, png_path = report.write_report(sweep_folder, tmp_path / "rep")
     assert md_path.read_text().startswith(md)
     assert f"{__import__('os').cpu_count()} cores" in md and "commit " in md
+    # the fixture's copies carry no marker: the header names this checkout's commit, as such
     git = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
-    assert git.stdout.strip() in md
+    assert git.stdout.strip() in md and "the runs record none" in md
     # aggregate rows: SimiMapPose first; the worst ATE and the divergence count as written
     agg_rows = [line for line in md.splitlines() if line.startswith(("| simimappose | 3 |", "| odometry | 3 |"))]
     assert len(agg_rows) == 2 and all("| 20.00 |" in row for row in agg_rows)
