@@ -250,9 +250,8 @@ class _MatchingMethod:
         pose, cov = self.pf.estimate()
         if self.cfg.path_matching.enabled:
             std = largest_std_m(cov)
-            corr = self.path_matcher.update(
-                t_s, pose, trusted=std <= self.cfg.path_matching.max_std_m, odom_pose=self._odom_pose
-            )
+            corr = self.path_matcher.update(t_s, pose, trusted=std <= self.cfg.path_matching.max_std_m,
+                                            odom_pose=self._odom_pose, route_distance_m=self._route_distance(pose))
             if corr is not None:
                 corr = fused_with_filter(corr, pose, cov if self._relative_cov is None else self._relative_cov)
                 self.pf.set_particles(corr.apply_to_particles(self.pf.state.particles), self.pf.state.weights)

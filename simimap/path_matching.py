@@ -66,6 +66,13 @@ class PathMatchingConfig(Config):
     # since session 14, chosen on the tuning worlds (benchmarks/README.md: SimiMapPose better on 3 of 5 drives,
     # equal on one, 0.04 m worse on one)
     trajectory_source: Literal["estimate", "odometry"] = "odometry"
+    # re-anchoring: while the estimate lies farther than reanchor_route_distance_m from the route, the fits search
+    # +-reanchor_translation_m and +-reanchor_rotation_deg (a filter that walked off its route in its first seconds
+    # lies beyond the usual search's reach and every fit is refused on its edge; the odometry's window refitted
+    # wider brings it back, session 16, benchmarks/README.md). None: off (not yet chosen on the tuning worlds)
+    reanchor_route_distance_m: float | None = Field(None, gt=0.0)
+    reanchor_translation_m: float = Field(25.0, gt=0.0)
+    reanchor_rotation_deg: float = Field(5.0, ge=0.0, le=45.0)
 
 
 @dataclass(frozen=True)
@@ -329,6 +336,8 @@ class PathMatcher:
             raise ValueError(f"planned route must be (N>=2, 2) map metres, got shape {route.shape}")
         self.route = route
         self.cfg = cfg
+        self._wide_cfg = cfg.model_copy(update={"max_translation_m": cfg.reanchor_translation_m,
+                                                "max_rotation_deg": cfg.reanchor_rotation_deg})
         self.reset()
 
     def reset(self) -> None:
@@ -339,10 +348,12 @@ class PathMatcher:
         self.corrections: list[PathCorrection] = []
 
     def update(
-        self, t_s: float, pose: Pose2, trusted: bool = True, odom_pose: Pose2 | None = None
+        self, t_s: float, pose: Pose2, trusted: bool = True, odom_pose: Pose2 | None = None,
+        route_distance_m: float = 0.0,
     ) -> PathCorrection | None:
         """Record the estimate (and the odometry-frame pose, needed for trajectory_source="odometry"); every
-        interval_s return a non-identity correction (or None).
+        interval_s return a non-identity correction (or None). `route_distance_m`: the estimate's distance from
+        the route (m); beyond cfg.reanchor_route_distance_m the fit searches wider (re-anchoring).
 
         `trusted=False` (e.g. a filter that has not converged) discards the history: a window that still holds
         the initial, metres-off estimates would be bent, not moved, onto the route.
@@ -370,7 +381,8 @@ class PathMatcher:
             xy = np.array([[q.x_m, q.y_m] for q in (pose.compose(now.between(o)) for o in self._odom)])
         else:
             xy = np.asarray(self._xy)
-        fit = fit_window(xy, self.route, self.cfg)
+        far = self.cfg.reanchor_route_distance_m is not None and route_distance_m > self.cfg.reanchor_route_distance_m
+        fit = fit_window(xy, self.route, self._wide_cfg if far else self.cfg)
         if fit is None:
             return None
         corr, traj = fit

@@ -14,7 +14,7 @@ from simimap.path_matching import (
     align_trajectory,
     render_polyline,
 )
-from simimap.types import Pose2
+from simimap.types import Pose2, wrap_angle
 
 
 def _curvy_route() -> np.ndarray:
@@ -126,6 +126,38 @@ def test_odometry_shaped_window():
     assert np.hypot(fixed.x_m - truth.x_m, fixed.y_m - truth.y_m) < min(0.5, 0.5 * before)
     with pytest.raises(ValueError, match="odom_pose"):
         PathMatcher(route, cfg).update(0.0, est)
+
+
+def test_an_estimate_off_its_route_is_refitted_wider_only_when_reanchoring_is_on():
+    """An estimate 12 m off the route and 4 deg off in yaw, beyond the +-8 m / +-2 deg search: every fit is refused
+    on the search's edge; with reanchor_route_distance_m the fits search +-25 m / +-5 deg and bring it back."""
+    route = _curvy_route()
+    dx_m, dy_m, dyaw = 1.0, -12.0, np.deg2rad(4.0)  # the filter's belief: the truth moved by this, in the map frame
+
+    def first_fix(cfg: PathMatchingConfig) -> tuple[Pose2, Pose2, PathCorrection] | None:
+        pm = PathMatcher(route, cfg)
+        for i in range(200):
+            s = 60.0 + 0.5 * i
+            y, y2 = np.interp([s, s + 0.5], route[:, 0], route[:, 1])
+            truth = Pose2(s, y, float(np.arctan2(y2 - y, 0.5)))
+            est = Pose2(truth.x_m + dx_m, truth.y_m + dy_m, truth.yaw_rad + dyaw)
+            dist = float(np.min(np.hypot(*(route - [est.x_m, est.y_m]).T)))
+            c = pm.update(i * 0.1, est, odom_pose=truth, route_distance_m=dist)
+            if c is not None:
+                return est, truth, c
+        return None
+
+    base = dict(interval_s=2.0, window_m=120.0, min_window_m=30.0)
+    assert first_fix(PathMatchingConfig(**base)) is None  # refused on the search's edge, fit after fit
+    assert first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=50.0)) is None  # not that far off
+    got = first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=5.0))
+    assert got is not None
+    est, truth, c = got
+    fixed = c.apply_to_pose(est)
+    assert np.hypot(est.x_m - truth.x_m, est.y_m - truth.y_m) > 11.0
+    # the cross-track error and the yaw go; along these bends the along-track part is only partly observable
+    assert np.hypot(fixed.x_m - truth.x_m, fixed.y_m - truth.y_m) < 4.0
+    assert abs(np.rad2deg(wrap_angle(fixed.yaw_rad - truth.yaw_rad))) < 0.5
 
 
 def test_the_route_says_nothing_along_a_straight_and_its_error_once_per_correlation_length():
