@@ -81,8 +81,9 @@ class MethodConfig(Config):
     """Configuration of the matching-based methods (shared by SimiMapPose and ColorMapPose).
 
     The defaults are the measured-best "tuned" settings (sharpened likelihood, systematic resampling,
-    zero-mean NCC, path matching on the odometry's path); `METHOD_PRESETS["paper"]` is the paper exactly (eq. 3
-    NCC, w * NCC weights, multinomial resampling, path matching on the past estimates).
+    zero-mean NCC, path matching on the odometry's path, searched wider when 5 m off the route);
+    `METHOD_PRESETS["paper"]` is the paper exactly (eq. 3 NCC, w * NCC weights, multinomial resampling, path
+    matching on the past estimates).
     """
 
     seed: int = Field(0, ge=0)  # the particle filter's Generator
@@ -113,8 +114,8 @@ class MethodConfig(Config):
 
 
 METHOD_PRESETS: dict[str, MethodConfig] = {
-    "paper": MethodConfig(pf_preset="paper", ncc=NccConfig(zero_mean=False),
-                          path_matching=PathMatchingConfig(trajectory_source="estimate")),
+    "paper": MethodConfig(pf_preset="paper", ncc=NccConfig(zero_mean=False), path_matching=PathMatchingConfig(
+        trajectory_source="estimate", reanchor_route_distance_m=None)),
     "tuned": MethodConfig(pf_preset="sharp", ncc=NccConfig(zero_mean=True)),
 }
 

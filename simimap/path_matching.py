@@ -69,8 +69,10 @@ class PathMatchingConfig(Config):
     # re-anchoring: while the estimate lies farther than reanchor_route_distance_m from the route, the fits search
     # +-reanchor_translation_m and +-reanchor_rotation_deg (a filter that walked off its route in its first seconds
     # lies beyond the usual search's reach and every fit is refused on its edge; the odometry's window refitted
-    # wider brings it back, session 16, benchmarks/README.md). None: off (not yet chosen on the tuning worlds)
-    reanchor_route_distance_m: float | None = Field(None, gt=0.0)
+    # wider brings it back). 5 m: a vehicle on its trail lies within the trail's half width plus the route's
+    # clicking error of it. The default since session 16, chosen on the ten tuning worlds (benchmarks/README.md:
+    # SimiMapPose's two divergences there gone, never worse); None: off (the paper preset)
+    reanchor_route_distance_m: float | None = Field(5.0, gt=0.0)
     reanchor_translation_m: float = Field(25.0, gt=0.0)
     reanchor_rotation_deg: float = Field(5.0, ge=0.0, le=45.0)
 

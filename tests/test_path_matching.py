@@ -128,7 +128,7 @@ def test_odometry_shaped_window():
         PathMatcher(route, cfg).update(0.0, est)
 
 
-def test_an_estimate_off_its_route_is_refitted_wider_only_when_reanchoring_is_on():
+def test_an_estimate_off_its_route_is_refitted_wider_when_reanchoring():
     """An estimate 12 m off the route and 4 deg off in yaw, beyond the +-8 m / +-2 deg search: every fit is refused
     on the search's edge; with reanchor_route_distance_m the fits search +-25 m / +-5 deg and bring it back."""
     route = _curvy_route()
@@ -148,7 +148,8 @@ def test_an_estimate_off_its_route_is_refitted_wider_only_when_reanchoring_is_on
         return None
 
     base = dict(interval_s=2.0, window_m=120.0, min_window_m=30.0)
-    assert first_fix(PathMatchingConfig(**base)) is None  # refused on the search's edge, fit after fit
+    assert PathMatchingConfig().reanchor_route_distance_m == 5.0  # the default
+    assert first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=None)) is None  # refused on the edge
     assert first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=50.0)) is None  # not that far off
     got = first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=5.0))
     assert got is not None
