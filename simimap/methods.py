@@ -115,7 +115,7 @@ class MethodConfig(Config):
 
 METHOD_PRESETS: dict[str, MethodConfig] = {
     "paper": MethodConfig(pf_preset="paper", ncc=NccConfig(zero_mean=False), path_matching=PathMatchingConfig(
-        trajectory_source="estimate", reanchor_route_distance_m=None)),
+        trajectory_source="estimate", reanchor_route_distance_m=0.0)),
     "tuned": MethodConfig(pf_preset="sharp", ncc=NccConfig(zero_mean=True)),
 }
 

@@ -71,8 +71,8 @@ class PathMatchingConfig(Config):
     # lies beyond the usual search's reach and every fit is refused on its edge; the odometry's window refitted
     # wider brings it back). 5 m: a vehicle on its trail lies within the trail's half width plus the route's
     # clicking error of it. The default since session 16, chosen on the ten tuning worlds (benchmarks/README.md:
-    # SimiMapPose's two divergences there gone, never worse); None: off (the paper preset)
-    reanchor_route_distance_m: float | None = Field(5.0, gt=0.0)
+    # SimiMapPose's two divergences there gone, never worse); 0: off (the paper preset)
+    reanchor_route_distance_m: float = Field(5.0, ge=0.0)
     reanchor_translation_m: float = Field(25.0, gt=0.0)
     reanchor_rotation_deg: float = Field(5.0, ge=0.0, le=45.0)
 
@@ -383,7 +383,7 @@ class PathMatcher:
             xy = np.array([[q.x_m, q.y_m] for q in (pose.compose(now.between(o)) for o in self._odom)])
         else:
             xy = np.asarray(self._xy)
-        far = self.cfg.reanchor_route_distance_m is not None and route_distance_m > self.cfg.reanchor_route_distance_m
+        far = 0.0 < self.cfg.reanchor_route_distance_m < route_distance_m
         fit = fit_window(xy, self.route, self._wide_cfg if far else self.cfg)
         if fit is None:
             return None

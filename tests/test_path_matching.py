@@ -149,7 +149,7 @@ def test_an_estimate_off_its_route_is_refitted_wider_when_reanchoring():
 
     base = dict(interval_s=2.0, window_m=120.0, min_window_m=30.0)
     assert PathMatchingConfig().reanchor_route_distance_m == 5.0  # the default
-    assert first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=None)) is None  # refused on the edge
+    assert first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=0.0)) is None  # refused on the edge
     assert first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=50.0)) is None  # not that far off
     got = first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=5.0))
     assert got is not None

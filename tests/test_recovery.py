@@ -11,7 +11,7 @@ from synthetic_drive import ColourSimilarity, synthetic_drive
 from simimap.health import HealthConfig
 from simimap.methods import MethodConfig, OdometryOnly, SimiMapPose
 from simimap.particle_filter import PF_CONFIGS, ParticleSet
-from simimap.path_matching import PathCorrection
+from simimap.path_matching import PathCorrection, PathMatchingConfig
 from simimap.recovery import DeadReckoning, RecoveryConfig, dense_peaks, seed_particles
 from simimap.types import Health, Pose2
 
@@ -93,8 +93,10 @@ def test_dead_reckoning_follows_the_odometry_from_the_last_ok_estimate():
     assert dr.pose(ahead) == Pose2(50.0, 50.0, 0.0) and dr.radius_m(12.0, cfg) == 25.0
 
 
-def _simimap(prior, recovery: bool, seed: int = 1, **health) -> SimiMapPose:
-    cfg = MethodConfig(seed=seed, recovery=RecoveryConfig(enabled=recovery), health=HealthConfig(**health))
+def _simimap(prior, recovery: bool, seed: int = 1, reanchor: bool = True, **health) -> SimiMapPose:
+    path = PathMatchingConfig() if reanchor else PathMatchingConfig(reanchor_route_distance_m=0.0)
+    cfg = MethodConfig(seed=seed, recovery=RecoveryConfig(enabled=recovery), health=HealthConfig(**health),
+                       path_matching=path)
     return SimiMapPose(prior, cfg, bev_similarity=ColourSimilarity())
 
 
@@ -110,7 +112,8 @@ def _run_kidnapped(method, start: Pose2, seq, at_frame: int, offset: tuple[float
 
 def test_a_kidnapped_simimappose_finds_out_and_reconverges(drive):
     """Displaced by 20 m at 6 s: its health goes LOST from its own evidence, the search re-seeds it, and it is
-    under 3 m for the last 5 s; the same method without recovery, and the odometry, stay about 20 m off."""
+    under 3 m for the last 5 s. Without the search, path matching's re-anchoring (the kidnap put it 12-16 m off
+    the route) brings it back under 4 m; without either, and the odometry, it stays about 20 m off."""
     prior, start, seq = drive
     kidnap = (12.0, -16.0, 0.0)  # 20 m
     with_rec = _simimap(prior, recovery=True)
@@ -121,7 +124,10 @@ def test_a_kidnapped_simimappose_finds_out_and_reconverges(drive):
     reseeded = [t for t, _, moved in with_rec.recoveries if moved]
     assert reseeded and reseeded[0] > 6.0
     assert err[-50:].max() < 3.0, err[::10].round(1)
-    without = _simimap(prior, recovery=False)
+    reanchored = _simimap(prior, recovery=False)
+    err_reanchored = _errors_m(_run_kidnapped(reanchored, start, seq, 60, kidnap), seq)
+    assert err_reanchored[-50:].max() < 4.0 and reanchored.recoveries == []
+    without = _simimap(prior, recovery=False, reanchor=False)
     err_without = _errors_m(_run_kidnapped(without, start, seq, 60, kidnap), seq)
     assert err_without[-50:].min() > 10.0 and without.recoveries == []
     odo = _errors_m(_run_kidnapped(OdometryOnly(prior), start, seq, 60, kidnap), seq)
