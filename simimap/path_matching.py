@@ -75,6 +75,11 @@ class PathMatchingConfig(Config):
     reanchor_route_distance_m: float = Field(5.0, ge=0.0)
     reanchor_translation_m: float = Field(25.0, gt=0.0)
     reanchor_rotation_deg: float = Field(5.0, ge=0.0, le=45.0)
+    # the wide fit only on a window at least this long (m): the rendered line (line_width_px * m_per_px = 2 m) over
+    # a window of length L resolves its rotation to about 2 m / L, 1.1 deg over 100 m but 3 deg over 40 m, and a
+    # short, nearly straight window let the +-5 deg search turn a filter 2.6 deg off to 7.3 deg off (test world
+    # 90009, session 17). Shorter windows get the usual search
+    reanchor_min_window_m: float = Field(100.0, ge=0.0)
 
 
 @dataclass(frozen=True)
@@ -161,6 +166,11 @@ def render_polyline(xy_m: np.ndarray, canvas: MapCanvas, width_px: int) -> np.nd
         return line.astype(np.float32)
     dist = cv2.distanceTransform(1 - line, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     return (dist < width_px / 2.0).astype(np.float32)
+
+
+def _length_m(xy: np.ndarray) -> float:
+    """Arc length of a polyline (N,2), metres."""
+    return float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1))) if len(xy) >= 2 else 0.0
 
 
 def _trim_window(xy: np.ndarray, window_m: float) -> np.ndarray:
@@ -324,7 +334,7 @@ def fit_window(
     with the window it used; None while the window is shorter than cfg.min_window_m (or under 3 points). The
     correction may be the identity (no better placement found)."""
     traj = _trim_window(xy_m, cfg.window_m)
-    if len(traj) < 3 or float(np.sum(np.linalg.norm(np.diff(traj, axis=0), axis=1))) < cfg.min_window_m:
+    if len(traj) < 3 or _length_m(traj) < cfg.min_window_m:
         return None
     return align_trajectory(traj, route_xy_m, cfg), traj
 
@@ -383,7 +393,8 @@ class PathMatcher:
             xy = np.array([[q.x_m, q.y_m] for q in (pose.compose(now.between(o)) for o in self._odom)])
         else:
             xy = np.asarray(self._xy)
-        far = 0.0 < self.cfg.reanchor_route_distance_m < route_distance_m
+        far = 0.0 < self.cfg.reanchor_route_distance_m < route_distance_m and (
+            _length_m(_trim_window(xy, self.cfg.window_m)) >= self.cfg.reanchor_min_window_m)
         fit = fit_window(xy, self.route, self._wide_cfg if far else self.cfg)
         if fit is None:
             return None
@@ -391,9 +402,9 @@ class PathMatcher:
         if corr.dyaw_rad == 0.0 and not np.any(corr.t_xy_m):
             return None
         if self.cfg.route_error_std_m > 0:
-            length_m = float(np.sum(np.linalg.norm(np.diff(traj, axis=0), axis=1)))
+            length_m = _length_m(traj)
             fresh = xy[max(int(np.argmax(new)) - 1, 0):] if new.any() else xy[-1:]
-            counted = min(float(np.sum(np.linalg.norm(np.diff(fresh, axis=0), axis=1))) / length_m, 1.0)
+            counted = min(_length_m(fresh) / length_m, 1.0)
             corr = dataclasses.replace(corr, route_cov=route_covariance(
                 traj, corr.center_xy_m, self.cfg.route_error_std_m, self.cfg.route_error_correlation_m,
                 max(counted, 1e-3)))

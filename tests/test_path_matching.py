@@ -130,13 +130,14 @@ def test_odometry_shaped_window():
 
 def test_an_estimate_off_its_route_is_refitted_wider_when_reanchoring():
     """An estimate 12 m off the route and 4 deg off in yaw, beyond the +-8 m / +-2 deg search: every fit is refused
-    on the search's edge; with reanchor_route_distance_m the fits search +-25 m / +-5 deg and bring it back."""
+    on the search's edge; with reanchor_route_distance_m the fits search +-25 m / +-5 deg and bring it back, once
+    the window is reanchor_min_window_m long (a shorter one does not resolve the rotation)."""
     route = _curvy_route()
     dx_m, dy_m, dyaw = 1.0, -12.0, np.deg2rad(4.0)  # the filter's belief: the truth moved by this, in the map frame
 
-    def first_fix(cfg: PathMatchingConfig) -> tuple[Pose2, Pose2, PathCorrection] | None:
+    def first_fix(cfg: PathMatchingConfig) -> tuple[Pose2, Pose2, PathCorrection, float] | None:
         pm = PathMatcher(route, cfg)
-        for i in range(200):
+        for i in range(300):
             s = 60.0 + 0.5 * i
             y, y2 = np.interp([s, s + 0.5], route[:, 0], route[:, 1])
             truth = Pose2(s, y, float(np.arctan2(y2 - y, 0.5)))
@@ -144,20 +145,24 @@ def test_an_estimate_off_its_route_is_refitted_wider_when_reanchoring():
             dist = float(np.min(np.hypot(*(route - [est.x_m, est.y_m]).T)))
             c = pm.update(i * 0.1, est, odom_pose=truth, route_distance_m=dist)
             if c is not None:
-                return est, truth, c
+                return est, truth, c, 0.5 * i  # the window's length (m)
         return None
 
     base = dict(interval_s=2.0, window_m=120.0, min_window_m=30.0)
     assert PathMatchingConfig().reanchor_route_distance_m == 5.0  # the default
     assert first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=0.0)) is None  # refused on the edge
     assert first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=50.0)) is None  # not that far off
+    early = first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=5.0, reanchor_min_window_m=0.0))
+    assert early is not None and early[3] < 40.0  # at the first fit, 30 m of window
     got = first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=5.0))
-    assert got is not None
-    est, truth, c = got
+    assert got is not None and 100.0 <= got[3] < 110.0
+    est, truth, c, _ = got
     fixed = c.apply_to_pose(est)
     assert np.hypot(est.x_m - truth.x_m, est.y_m - truth.y_m) > 11.0
     # the cross-track error and the yaw go; along these bends the along-track part is only partly observable
-    assert np.hypot(fixed.x_m - truth.x_m, fixed.y_m - truth.y_m) < 4.0
+    err = np.array([fixed.x_m - truth.x_m, fixed.y_m - truth.y_m])
+    heading = np.array([np.cos(truth.yaw_rad), np.sin(truth.yaw_rad)])
+    assert np.hypot(*err) < 5.0 and abs(heading[0] * err[1] - heading[1] * err[0]) < 2.0
     assert abs(np.rad2deg(wrap_angle(fixed.yaw_rad - truth.yaw_rad))) < 0.5
 
 
