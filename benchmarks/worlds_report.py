@@ -6,10 +6,14 @@ RUNS_DIR is a sweep's output folder (`simimap sweep SUITE --out RUNS_DIR`, suite
 RUNS_DIR/<world>/<method>/{metrics.json, estimate.tum, groundtruth.tum, config.toml} (or RUNS_DIR/<world>/ itself
 for a one-method run). Writes into --out (default RUNS_DIR):
 
-- worlds_report.md: a header (the git commit the runs recorded, the machine's core count, the realism profile), the
-  aggregate table per method (median, p90 and worst ATE and LPE over worlds; mean fraction of frames within 3 m
-  and 5 m; the worst world's within-5 m fraction; mean and worst lost fraction, from metrics.json
-  `health_fraction.lost`; divergences), the worlds' conditions, and the per-world table;
+- worlds_report.md: a header (the git commit the runs recorded, the machine's core count, the realism profile, the
+  prior's own error: the median over worlds of the map's misregistration along the true route, RMS, by which a
+  localizer that matched the map perfectly would still be off), the aggregate table per method (median, p90 and
+  worst ATE and LPE over worlds; the median ATE against where the map shows the truth, metrics.json
+  `map_frame_ate_m`: what the method adds to the map's error; mean fraction of frames within 3 m and 5 m; the
+  worst world's within-5 m fraction; mean and worst lost fraction, from metrics.json `health_fraction.lost`;
+  divergences), the worlds' conditions with their prior's errors (config.toml `[prior_errors]`: the map's and the
+  planned route's RMS offset from the truth), and the per-world table;
 - worlds_report.json: the same numbers;
 - worlds_error_vs_distance.png: position error against distance travelled, one line per world, one panel per
   method, computed from estimate.tum and groundtruth.tum with simimap.metrics.
@@ -54,6 +58,7 @@ class WorldResult:
     run_dir: Path
     metrics: dict[str, Any]
     scenario: dict[str, Any]
+    prior_errors: dict[str, float]  # config.toml [prior_errors] (sim.realism.route.prior_errors); {} if none
 
 
 def _method_key(method: str) -> tuple[int, str]:
@@ -63,10 +68,11 @@ def _method_key(method: str) -> tuple[int, str]:
 def _read_result(world: str, run_dir: Path) -> WorldResult:
     metrics = json.loads((run_dir / "metrics.json").read_text(encoding="utf-8"))
     config = run_dir / "config.toml"
-    scenario = tomllib.loads(config.read_text(encoding="utf-8")).get("scenario", {}) if config.is_file() else {}
+    resolved = tomllib.loads(config.read_text(encoding="utf-8")) if config.is_file() else {}
     if "method" not in metrics:
         raise ValueError(f"{run_dir / 'metrics.json'} has no 'method' key: is it a simimap results folder?")
-    return WorldResult(world, str(metrics["method"]), run_dir, metrics, scenario)
+    return WorldResult(world, str(metrics["method"]), run_dir, metrics, resolved.get("scenario", {}),
+                       resolved.get("prior_errors", {}))
 
 
 def collect(runs_dir: Path) -> list[WorldResult]:
@@ -101,11 +107,13 @@ def aggregate(results: Sequence[WorldResult]) -> dict[str, dict[str, float | int
         w3 = np.array([m["within_3m"] for m in ms], dtype=np.float64)
         w5 = np.array([m["within_5m"] for m in ms], dtype=np.float64)
         lost = np.array([_lost(m) for m in ms], dtype=np.float64)
+        on_map = np.array([m.get("map_frame_ate_m", math.nan) for m in ms], dtype=np.float64)
         out[method] = {
             "worlds": len(ms),
             "ate_median_m": float(np.median(ate)),
             "ate_p90_m": float(np.percentile(ate, 90)),
             "ate_worst_m": float(np.max(ate)),
+            "map_frame_ate_median_m": float(np.median(on_map)) if not np.isnan(on_map).any() else math.nan,
             "lpe_median_m": float(np.median(lpe)),
             "lpe_p90_m": float(np.percentile(lpe, 90)),
             "lpe_worst_m": float(np.max(lpe)),
@@ -151,8 +159,13 @@ def _f(x: float, digits: int = 2) -> str:
     return "n/a" if isinstance(x, float) and math.isnan(x) else f"{x:.{digits}f}"
 
 
-def _conditions(sc: dict[str, Any]) -> dict[str, str]:
+def _map_offset_m(r: WorldResult) -> float:
+    return float(r.prior_errors.get("map_offset_rms_m", math.nan))
+
+
+def _conditions(sc: dict[str, Any], prior_errors: dict[str, float]) -> dict[str, str]:
     g = lambda section, key: sc.get(section, {}).get(key, "?")  # noqa: E731
+    p = lambda key: _f(float(prior_errors[key])) if key in prior_errors else "-"  # noqa: E731
     return {
         "map": str(g("satellite", "capture_season")),
         "drive": f"{g('drive', 'season')} {g('drive', 'time_of_day')}",
@@ -163,6 +176,8 @@ def _conditions(sc: dict[str, Any]) -> dict[str, str]:
         "forest": str(g("vegetation", "forest_fraction")),
         "water": str(g("vegetation", "water_fraction")),
         "start error": f"{g('init', 'position_error_m')} m / {g('init', 'yaw_error_deg')} deg",
+        "map offset m (RMS)": p("map_offset_rms_m"),
+        "route offset m (RMS)": p("route_offset_rms_m"),
     }
 
 
@@ -178,26 +193,33 @@ def markdown(results: Sequence[WorldResult], agg: dict[str, dict[str, float | in
             f"{len(worlds)} world{'s' if len(worlds) != 1 else ''}")
     if cut:
         head += f"; drives cut at {', '.join(f'{c:g}' for c in cut)} s"
+    floor = [o for o in ({r.world: _map_offset_m(r) for r in results}.values()) if not math.isnan(o)]
+    if floor:
+        head += (f"; the map's own misregistration along the true route, median over worlds {np.median(floor):.2f} m"
+                 f" RMS (worst {max(floor):.2f} m): a localizer that matched the map perfectly is off by this much")
     lines = [f"## {title or 'Benchmark worlds'}", "", head, ""]
     rows = [[m, str(a["worlds"]), _f(a["ate_median_m"]), _f(a["ate_p90_m"]), _f(a["ate_worst_m"]),
-             _f(a["lpe_median_m"]), _f(a["lpe_p90_m"]), _f(a["lpe_worst_m"]), _f(a["within_3m_mean"]),
+             _f(a["map_frame_ate_median_m"]), _f(a["lpe_median_m"]), _f(a["lpe_p90_m"]), _f(a["lpe_worst_m"]),
+             _f(a["within_3m_mean"]),
              _f(a["within_5m_mean"]), _f(a["within_5m_min"]), _f(a["lost_mean"]), _f(a["lost_worst"]),
              f"{a['diverged']}/{a['worlds']}"] for m, a in agg.items()]
-    lines += _table(["method", "worlds", "ATE median m", "ATE p90 m", "ATE worst m", "LPE median m", "LPE p90 m",
+    lines += _table(["method", "worlds", "ATE median m", "ATE p90 m", "ATE worst m",
+                     "ATE vs the map's truth median m", "LPE median m", "LPE p90 m",
                      "LPE worst m", "within 3 m (mean)", "within 5 m (mean)", "within 5 m (worst world)",
                      "lost (mean)", "lost (worst)", "diverged"], rows)
-    by_world = {r.world: r.scenario for r in results}
-    cond_rows = [[w, *_conditions(by_world[w]).values()] for w in worlds]
-    lines += ["", "### Worlds", ""] + _table(["world", *_conditions({}).keys()], cond_rows)
+    by_world = {r.world: r for r in results}
+    cond_rows = [[w, *_conditions(by_world[w].scenario, by_world[w].prior_errors).values()] for w in worlds]
+    lines += ["", "### Worlds", ""] + _table(["world", *_conditions({}, {}).keys()], cond_rows)
     per = []
     for r in results:
         m = r.metrics
-        per.append([r.world, r.method, _f(float(m["distance_m"]), 0), _f(m["ate_m"]), _f(m["lpe_m"]),
+        per.append([r.world, r.method, _f(float(m["distance_m"]), 0), _f(m["ate_m"]),
+                    _f(float(m.get("map_frame_ate_m", math.nan))), _f(m["lpe_m"]),
                     _f(m["max_error_m"]), _f(m["within_3m"]), _f(m["within_5m"]), _f(_lost(m)),
                     "yes" if m["diverged"] else "no", str(m.get("sim_failure") or "")])
     lines += ["", "### Per world", ""] + _table(
-        ["world", "method", "distance m", "ATE m", "LPE m", "max m", "within 3 m", "within 5 m", "lost",
-         "diverged", "sim failure"], per)
+        ["world", "method", "distance m", "ATE m", "ATE vs the map's truth m", "LPE m", "max m", "within 3 m",
+         "within 5 m", "lost", "diverged", "sim failure"], per)
     return "\n".join(lines) + "\n"
 
 
@@ -271,8 +293,9 @@ def write_report(runs_dir: Path, out_dir: Path | None = None) -> tuple[str, Path
     json_path.write_text(json.dumps(_json_safe({
         "commit": _commit(results), "cores": os.cpu_count(), "title": title, "aggregate": agg,
         "worlds": [{"world": r.world, "method": r.method, **{k: r.metrics.get(k) for k in (
-            "distance_m", "ate_m", "lpe_m", "max_error_m", "within_3m", "within_5m", "diverged")},
-            "lost": _lost(r.metrics)} for r in results],
+            "distance_m", "ate_m", "map_frame_ate_m", "lpe_m", "max_error_m", "within_3m", "within_5m",
+            "diverged")},
+            "lost": _lost(r.metrics), "prior_errors": r.prior_errors} for r in results],
     }), indent=2) + "\n", encoding="utf-8")
     png_path = plot(results, out_dir / PLOT_PNG, title)
     return md, md_path, json_path, png_path

@@ -114,6 +114,10 @@ class MethodMetrics(_Model):
     # the health against the truth (simulated runs); written only when scored against the truth
     health_quality: HealthQuality | None = None
     covariance_quality: CovarianceQuality | None = None  # the same: only when scored against the truth
+    # the mean error against where the prior map shows the truth (the truth moved by the map's own georegistration
+    # error): what the method adds to the map's error (the ATE for a map registered exactly); a simulated run's
+    # only, not one on the user's own GeoTIFF
+    map_frame_ate_m: float | None = None
     # input a driver would drop, dropped and counted per kind (simimap.frame_check); written only when not empty
     input_skipped: dict[str, int] = {}
     # what the errors are measured against: the stream's truth, or (a real log or bag without truth) its GNSS/INS
@@ -141,7 +145,7 @@ class MethodMetrics(_Model):
             del out["reference"]
         if not out["input_skipped"]:
             del out["input_skipped"]
-        for k in ("health_quality", "covariance_quality"):
+        for k in ("health_quality", "covariance_quality", "map_frame_ate_m"):
             if out[k] is None:
                 del out[k]
         return out if simulation is None else out | simulation
@@ -232,6 +236,7 @@ class RunContext:
     simulation: SimulationInfo | None = None
     geo: GeoFrame | None = None
     input_skipped: dict[str, int] = dataclasses.field(default_factory=dict)  # simimap.frame_check.FrameAudit
+    truth_on_map_xy_m: np.ndarray | None = None  # (N,2) where the prior map shows the truth (FrameSource.truth_on_map)
 
 
 @dataclass(frozen=True)
@@ -247,7 +252,9 @@ def method_metrics(record: RunRecord, method: str, ctx: RunContext) -> MethodMet
     stages_s, wall_s = record.stages.of_method(method, uses_bev=method_spec(method).needs_bev)
     n = max(record.frames, 1)
     health = {h.value: float(np.mean([e.health is h for e in record.estimates[method]])) for h in Health}
-    quality = cov_quality = None
+    quality = cov_quality = map_frame_ate_m = None
+    if ctx.truth.reference == "truth" and ctx.truth_on_map_xy_m is not None:
+        map_frame_ate_m = float(np.mean(position_errors(est, ctx.truth_on_map_xy_m)))
     if ctx.truth.reference == "truth":
         errors = position_errors(est, ctx.truth.xy_yaw)
         quality = HealthQuality(**health_quality(errors, [e.health.value for e in record.estimates[method]]))
@@ -259,6 +266,7 @@ def method_metrics(record: RunRecord, method: str, ctx: RunContext) -> MethodMet
         realtime_factor=float(record.sim_time_s - record.t_s[0]) / wall_s if wall_s > 0 else float("inf"),
         stage_ms={k: 1000.0 * v / n for k, v in stages_s.items()},
         health_fraction=HealthFraction(**health), health_quality=quality, covariance_quality=cov_quality,
+        map_frame_ate_m=map_frame_ate_m,
         reference=ctx.truth.reference,
         simulation=ctx.simulation, input_skipped=ctx.input_skipped,
     )

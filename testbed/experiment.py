@@ -128,10 +128,12 @@ class Experiment:
 
     def _evaluation(self, record: RunRecord, prior: MapPrior, start: StartPose, prior_wall_s: float) -> RunContext:
         """What the results are scored against and written with."""
+        truth = ground_truth(record, self.source.geo, self.source.scene)
         return RunContext(
-            scene=self.source.scene, truth=ground_truth(record, self.source.geo, self.source.scene),
-            start=start, config=self.resolved_config(), route_xy_map_m=prior.route_xy_map_m,
-            simulation=self.source.simulation_info(record, prior_wall_s), geo=self.source.geo,
+            scene=self.source.scene, truth=truth, start=start, config=self.resolved_config(),
+            route_xy_map_m=prior.route_xy_map_m, simulation=self.source.simulation_info(record, prior_wall_s),
+            geo=self.source.geo,
+            truth_on_map_xy_m=self.source.truth_on_map(truth.xy_yaw[:, :2]) if truth.reference == "truth" else None,
         )
 
 

@@ -89,6 +89,10 @@ class FrameSource(Protocol):
     def simulation_info(self, record: RunRecord, prior_wall_s: float) -> SimulationInfo | None:
         """The simulator's metrics of the finished run (None for a log)."""
 
+    def truth_on_map(self, xy_map_m: np.ndarray) -> np.ndarray | None:
+        """(N,2) where the prior map shows the true positions (N,2) (its georegistration error added), for scoring
+        only; None where that is unknown (a recording, a user's map)."""
+
     def header(self, record: RunRecord, out_dir: Path) -> str:
         """The summary table's first line."""
 
@@ -235,6 +239,11 @@ class SimulatedSource:
             out["faults_injected"] = world_fault_report(self.scenario, self.world)
         return out
 
+    def truth_on_map(self, xy_map_m: np.ndarray) -> np.ndarray | None:
+        from sim.realism.route import shown_on_map
+
+        return shown_on_map(self.world, xy_map_m)
+
     def simulation_info(self, record: RunRecord, prior_wall_s: float) -> SimulationInfo:
         end = self._worker.end if self._worker is not None else None
         sim_wall_s = end.sim_wall_s if end is not None else self._sim_wall_s
@@ -323,6 +332,9 @@ class _Recording:
         if self._satellite is None:
             self.map_prior()
         return self._satellite.geo
+
+    def truth_on_map(self, xy_map_m: np.ndarray) -> None:
+        return None  # a recording's map error is not known
 
 
 class LogSource(_Recording):

@@ -65,9 +65,9 @@ def test_old_metrics_read_and_write_byte_for_byte(tmp_path):
     m = MethodMetrics.read(tmp_path)
     assert m.frames == 333 and m.diverged is False and m.simulation.sim_failure is None
     assert m.stage_ms["odometry_compose"] == pytest.approx(0.044187075073947396)
-    # every key but health_quality and covariance_quality, which came later (written for a run scored against the
-    # truth)
-    later = ("health_quality", "covariance_quality")
+    # every key but health_quality, covariance_quality and map_frame_ate_m, which came later (written for a run
+    # scored against the truth, the last for a simulated one)
+    later = ("health_quality", "covariance_quality", "map_frame_ate_m")
     assert list(json.loads(OLD_SIMULATED)) == [k for k in MethodMetrics.keys() if k not in later]
     out = tmp_path / "again"
     out.mkdir()

@@ -250,6 +250,11 @@ def test_report_files_header_and_tables(sweep_folder, tmp_path):
     per_world = [line for line in md.splitlines() if line.startswith(tuple(f"| b_2m | {m} |" for m in METHODS))]
     assert len(per_world) == 3 and all("| 2.00 |" in row for row in per_world)
     assert "| c_20m | summer | summer day | 15.0 |" in md  # the conditions table, from the run's config.toml
+    # with the prior's own errors from config.toml's [prior_errors] (the field profile misregisters the map)
+    prior = tomllib.loads((sweep_folder / "a_real" / "simimappose" / "config.toml").read_text())["prior_errors"]
+    row = next(line for line in md.splitlines() if line.startswith("| c_20m | summer |"))
+    assert row.endswith(f"| {prior['map_offset_rms_m']:.2f} | {prior['route_offset_rms_m']:.2f} |")
+    assert f"misregistration along the true route, median over worlds {prior['map_offset_rms_m']:.2f} m RMS" in md
     data = json.loads(json_path.read_text())
     assert data["aggregate"]["simimappose"]["ate_worst_m"] == pytest.approx(20.0, abs=1e-5)
     assert png_path.stat().st_size > 10_000 and png_path.read_bytes()[:4] == b"\x89PNG"
@@ -263,3 +268,23 @@ def test_report_refuses_a_folder_without_results(tmp_path):
         report.collect(tmp_path / "nope")
     assert report.main([str(tmp_path / "nope")]) == 2
     assert math.isnan(report._lost({}))
+
+
+def test_the_error_against_the_maps_truth_is_the_estimate_against_the_truth_the_map_shows(sweep_folder):
+    """metrics.json map_frame_ate_m: the mean distance from the estimate to where the (misregistered) prior map
+    shows the truth; the smoke scene's field profile misregisters its map, so it differs from the ATE."""
+    from sim.realism.route import shown_on_map
+    from sim.world.generate import generate_world
+
+    world = generate_world(load_scenario("smoke"))
+    for method in METHODS:
+        run = sweep_folder / "a_real" / method
+        metrics = json.loads((run / "metrics.json").read_text())
+        est, gt = read_tum(run / "estimate.tum").xy_yaw(), read_tum(run / "groundtruth.tum").xy_yaw()
+        shown = shown_on_map(world, gt[:, :2])
+        assert shown is not None and np.abs(shown - gt[:, :2]).max() > 0.1
+        expected = float(np.mean(np.linalg.norm(est[:, :2] - shown, axis=1)))
+        assert metrics["map_frame_ate_m"] == pytest.approx(expected, abs=1e-3)  # TUM's rounding apart
+        assert abs(metrics["map_frame_ate_m"] - metrics["ate_m"]) > 1e-3
+    agg = report.aggregate(report.collect(sweep_folder))
+    assert agg["odometry"]["map_frame_ate_median_m"] > 0

@@ -149,6 +149,18 @@ def follower_offsets(
     return wander_offsets(route_xy_map_m, map_realism.route, effect_rng(seed, "wander"))
 
 
+def shown_on_map(world: World, xy_map_m: np.ndarray) -> np.ndarray | None:
+    """(N,2) where this world's prior map shows the true positions xy_map_m (N,2): the truth moved by the map's
+    georegistration error, for scoring what a map-based method adds to the map's own error (the positions
+    themselves for a map registered exactly). None for the user's own GeoTIFF: its error is unknown here."""
+    mr = world.scenario.realism.map_realism
+    if world.scenario.satellite.geotiff_path:
+        return None
+    if not map_is_misregistered(world, mr):
+        return np.array(xy_map_m, dtype=np.float64)
+    return displayed_positions(xy_map_m, map_misregistration(world, mr))
+
+
 def prior_errors(world: World) -> dict[str, float]:
     """How far the localizer's prior lies from the truth, for the run's metadata (never given to the localizer):
     the planned route's distance from the true centreline (RMS and max over its vertices, metres) and, with a
