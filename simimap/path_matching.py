@@ -75,10 +75,10 @@ class PathMatchingConfig(Config):
     reanchor_route_distance_m: float = Field(5.0, ge=0.0)
     reanchor_translation_m: float = Field(25.0, gt=0.0)
     reanchor_rotation_deg: float = Field(5.0, ge=0.0, le=45.0)
-    # the wide fit only on a window at least this long (m): the rendered line (line_width_px * m_per_px = 2 m) over
-    # a window of length L resolves its rotation to about 2 m / L, 1.1 deg over 100 m but 3 deg over 40 m, and a
-    # short, nearly straight window let the +-5 deg search turn a filter 2.6 deg off to 7.3 deg off (test world
-    # 90009, session 17). Shorter windows get the usual search
+    # the wide rotation only on a window at least this long (m): the rendered line (line_width_px * m_per_px = 2 m)
+    # over a window of length L resolves its rotation to about 2 m / L, 1.1 deg over 100 m but 3 deg over 40 m, and
+    # a short, nearly straight window let the +-5 deg search turn a filter 2.6 deg off to 7.3 deg off (test world
+    # 90009, session 17). A shorter window gets the wide translation with the usual rotation
     reanchor_min_window_m: float = Field(100.0, ge=0.0)
 
 
@@ -348,8 +348,8 @@ class PathMatcher:
             raise ValueError(f"planned route must be (N>=2, 2) map metres, got shape {route.shape}")
         self.route = route
         self.cfg = cfg
-        self._wide_cfg = cfg.model_copy(update={"max_translation_m": cfg.reanchor_translation_m,
-                                                "max_rotation_deg": cfg.reanchor_rotation_deg})
+        self._wide_short_cfg = cfg.model_copy(update={"max_translation_m": cfg.reanchor_translation_m})
+        self._wide_cfg = self._wide_short_cfg.model_copy(update={"max_rotation_deg": cfg.reanchor_rotation_deg})
         self.reset()
 
     def reset(self) -> None:
@@ -393,9 +393,11 @@ class PathMatcher:
             xy = np.array([[q.x_m, q.y_m] for q in (pose.compose(now.between(o)) for o in self._odom)])
         else:
             xy = np.asarray(self._xy)
-        far = 0.0 < self.cfg.reanchor_route_distance_m < route_distance_m and (
-            _length_m(_trim_window(xy, self.cfg.window_m)) >= self.cfg.reanchor_min_window_m)
-        fit = fit_window(xy, self.route, self._wide_cfg if far else self.cfg)
+        cfg = self.cfg
+        if 0.0 < cfg.reanchor_route_distance_m < route_distance_m:  # re-anchoring
+            long = _length_m(_trim_window(xy, cfg.window_m)) >= cfg.reanchor_min_window_m
+            cfg = self._wide_cfg if long else self._wide_short_cfg
+        fit = fit_window(xy, self.route, cfg)
         if fit is None:
             return None
         corr, traj = fit

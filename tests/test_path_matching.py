@@ -131,7 +131,8 @@ def test_odometry_shaped_window():
 def test_an_estimate_off_its_route_is_refitted_wider_when_reanchoring():
     """An estimate 12 m off the route and 4 deg off in yaw, beyond the +-8 m / +-2 deg search: every fit is refused
     on the search's edge; with reanchor_route_distance_m the fits search +-25 m / +-5 deg and bring it back, once
-    the window is reanchor_min_window_m long (a shorter one does not resolve the rotation)."""
+    the window is reanchor_min_window_m long (a shorter one searches the wide translation with the usual +-2 deg,
+    which the 4 deg lie beyond)."""
     route = _curvy_route()
     dx_m, dy_m, dyaw = 1.0, -12.0, np.deg2rad(4.0)  # the filter's belief: the truth moved by this, in the map frame
 
