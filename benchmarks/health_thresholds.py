@@ -53,6 +53,9 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     "start_1m": {"lost_start_excess_m": 1.0},
     "start_2m": {"lost_start_excess_m": 2.0},
     "start_3m": {"lost_start_excess_m": 3.0},
+    "wide_0.15": {"lost_wide_gain": 0.15},
+    "wide_0.2": {"lost_wide_gain": 0.2},
+    "wide_off": {"lost_wide_gain": None},
 }
 
 

@@ -75,11 +75,13 @@ class PathMatchingConfig(Config):
     reanchor_route_distance_m: float = Field(5.0, ge=0.0)
     reanchor_translation_m: float = Field(25.0, gt=0.0)
     reanchor_rotation_deg: float = Field(5.0, ge=0.0, le=45.0)
-    # the wide rotation only on a window at least this long (m): the rendered line (line_width_px * m_per_px = 2 m)
-    # over a window of length L resolves its rotation to about 2 m / L, 1.1 deg over 100 m but 3 deg over 40 m, and
-    # a short, nearly straight window let the +-5 deg search turn a filter 2.6 deg off to 7.3 deg off (test world
-    # 90009, session 17). A shorter window gets the wide translation with the usual rotation
-    reanchor_min_window_m: float = Field(100.0, ge=0.0)
+    # the wide rotation only on a window at least this long (m); a shorter one gets the wide translation with the
+    # usual rotation. The rendered line (line_width_px * m_per_px = 2 m) over a window of length L resolves its
+    # rotation to about 2 m / L, 1.1 deg over 100 m but 3 deg over 40 m: on test world 90009 a 38 m, nearly straight
+    # window let the +-5 deg search turn a filter 2.6 deg off to 7.3 deg off, and it diverged (session 17). 100 m
+    # guards against that, but on the fourteen tuning worlds it never helped and cost SimiMapPose 0.68 m on 60004
+    # (benchmarks/README.md), so it is off (0) by default until a tuning world shows the failure
+    reanchor_min_window_m: float = Field(0.0, ge=0.0)
 
 
 @dataclass(frozen=True)

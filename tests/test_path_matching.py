@@ -130,9 +130,9 @@ def test_odometry_shaped_window():
 
 def test_an_estimate_off_its_route_is_refitted_wider_when_reanchoring():
     """An estimate 12 m off the route and 4 deg off in yaw, beyond the +-8 m / +-2 deg search: every fit is refused
-    on the search's edge; with reanchor_route_distance_m the fits search +-25 m / +-5 deg and bring it back, once
-    the window is reanchor_min_window_m long (a shorter one searches the wide translation with the usual +-2 deg,
-    which the 4 deg lie beyond)."""
+    on the search's edge; with reanchor_route_distance_m the fits search +-25 m / +-5 deg and bring it back, at the
+    first fit; with reanchor_min_window_m = 100 once the window is that long (a shorter one searches the wide
+    translation with the usual +-2 deg, which the 4 deg lie beyond)."""
     route = _curvy_route()
     dx_m, dy_m, dyaw = 1.0, -12.0, np.deg2rad(4.0)  # the filter's belief: the truth moved by this, in the map frame
 
@@ -153,9 +153,9 @@ def test_an_estimate_off_its_route_is_refitted_wider_when_reanchoring():
     assert PathMatchingConfig().reanchor_route_distance_m == 5.0  # the default
     assert first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=0.0)) is None  # refused on the edge
     assert first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=50.0)) is None  # not that far off
-    early = first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=5.0, reanchor_min_window_m=0.0))
+    early = first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=5.0))  # the default: no window guard
     assert early is not None and early[3] < 40.0  # at the first fit, 30 m of window
-    got = first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=5.0))
+    got = first_fix(PathMatchingConfig(**base, reanchor_route_distance_m=5.0, reanchor_min_window_m=100.0))
     assert got is not None and 100.0 <= got[3] < 110.0
     est, truth, c, _ = got
     fixed = c.apply_to_pose(est)

@@ -21,11 +21,6 @@ def drive():
     return synthetic_drive(seed=11, frames=260)
 
 
-@pytest.fixture(scope="module")
-def long_drive():  # long enough that the odometry window after the kidnap reaches reanchor_min_window_m
-    return synthetic_drive(seed=11, frames=318)
-
-
 def _errors_m(out, seq) -> np.ndarray:
     return np.array([np.hypot(e.pose.x_m - p.x_m, e.pose.y_m - p.y_m) for e, (*_, p) in zip(out, seq, strict=True)])
 
@@ -115,12 +110,11 @@ def _run_kidnapped(method, start: Pose2, seq, at_frame: int, offset: tuple[float
     return out
 
 
-def test_a_kidnapped_simimappose_finds_out_and_reconverges(long_drive):
+def test_a_kidnapped_simimappose_finds_out_and_reconverges(drive):
     """Displaced by 20 m at 6 s: its health goes LOST from its own evidence, the search re-seeds it, and it is
     under 3 m for the last 5 s. Without the search, path matching's re-anchoring (the kidnap put it 12-16 m off
-    the route) brings it back under 4 m once its window is 100 m long; without either, and the odometry, it stays
-    about 20 m off."""
-    prior, start, seq = long_drive
+    the route) brings it back under 4 m; without either, and the odometry, it stays about 20 m off."""
+    prior, start, seq = drive
     kidnap = (12.0, -16.0, 0.0)  # 20 m
     with_rec = _simimap(prior, recovery=True)
     out = _run_kidnapped(with_rec, start, seq, 60, kidnap)
