@@ -288,3 +288,19 @@ def test_the_error_against_the_maps_truth_is_the_estimate_against_the_truth_the_
         assert abs(metrics["map_frame_ate_m"] - metrics["ate_m"]) > 1e-3
     agg = report.aggregate(report.collect(sweep_folder))
     assert agg["odometry"]["map_frame_ate_median_m"] > 0
+
+
+def test_map_frame_error_splits_along_and_across_the_track():
+    """benchmarks/map_frame_error.py --parts: an estimate 1.5 m ahead and 0.5 m left of a vehicle driving north,
+    then east (a right-angle turn), reads +1.5 along and +0.5 across on both legs; behind and right read negative."""
+    mfe = _load("map_frame_error")
+    north = np.stack([np.zeros(50), np.arange(50.0)], axis=1)
+    east = np.stack([np.arange(1.0, 51.0), np.full(50, 49.0)], axis=1)
+    shown = np.concatenate([north, east])
+    heading = np.concatenate([np.tile([0.0, 1.0], (50, 1)), np.tile([1.0, 0.0], (50, 1))])
+    left = np.stack([-heading[:, 1], heading[:, 0]], axis=1)
+    legs = np.r_[0:45, 55:100]  # away from the corner, where the direction of travel is one leg's
+    e = mfe.along_across(shown + 1.5 * heading + 0.5 * left, shown)
+    np.testing.assert_allclose(e[legs], np.tile([1.5, 0.5], (len(legs), 1)), atol=1e-9)
+    e = mfe.along_across(shown - 2.0 * heading - 1.0 * left, shown)
+    np.testing.assert_allclose(e[legs], np.tile([-2.0, -1.0], (len(legs), 1)), atol=1e-9)
