@@ -47,6 +47,9 @@ class PathMatchingConfig(Config):
     max_translation_m: float = Field(8.0, gt=0.0)
     route_margin_m: float = Field(20.0, ge=0.0)  # route points within window + this are rendered
     degenerate_ratio: float = Field(0.15, ge=0.0, le=1.0)
+    # the same ratio on the window's rigid (x, y, yaw) lateral information (observable_motion): a correction's
+    # part that the window's shape cannot see (a slide along a straight or along one circular arc) is not applied
+    rigid_degeneracy: bool = False
     min_gain: float = Field(0.02, ge=0.0)  # relative overlap increase needed to apply a correction
     gain: float = Field(1.0, gt=0.0, le=1.0)  # fraction of the found correction applied
     # the planned route's stated lateral accuracy against the driven path (1 sigma, m) and the length over which
@@ -126,6 +129,13 @@ def route_covariance(traj_xy_m: np.ndarray, center_xy_m: np.ndarray, std_m: floa
     correlation length (the errors of a Gaussian kernel of std l repeat over 2 sqrt(pi) l), times `counted` (the
     window's share not counted by an earlier fit). A straight window gives no information along itself: that
     direction's variance is vast, and a fusion leaves it to the filter."""
+    info = counted * _lateral_information(traj_xy_m, center_xy_m) / (std_m**2 * 2.0 * np.sqrt(np.pi) * correlation_m)
+    return np.linalg.inv(info + 1e-9 * np.eye(3))
+
+
+def _lateral_information(traj_xy_m: np.ndarray, center_xy_m: np.ndarray) -> np.ndarray:
+    """(3,3) sum over the window's (N,2) segments of length x g g^T, g = d(lateral offset)/d(t_x, t_y, dyaw about
+    center_xy_m): each segment's normal n and lever n . J (p - c). Units m, m, rad; per metre of unit error."""
     seg = np.diff(np.asarray(traj_xy_m, float), axis=0)
     ds = np.hypot(seg[:, 0], seg[:, 1])
     keep = ds > 1e-9
@@ -133,8 +143,25 @@ def route_covariance(traj_xy_m: np.ndarray, center_xy_m: np.ndarray, std_m: floa
     mid = (np.asarray(traj_xy_m, float)[:-1][keep] + seg / 2) - center_xy_m
     normal = np.stack([-seg[:, 1], seg[:, 0]], axis=1) / ds[:, None]
     g = np.stack([normal[:, 0], normal[:, 1], normal[:, 1] * mid[:, 0] - normal[:, 0] * mid[:, 1]], axis=1)
-    info = counted * (g * ds[:, None]).T @ g / (std_m**2 * 2.0 * np.sqrt(np.pi) * correlation_m)
-    return np.linalg.inv(info + 1e-9 * np.eye(3))
+    return (g * ds[:, None]).T @ g
+
+
+def observable_motion(traj_xy_m: np.ndarray, center_xy_m: np.ndarray, t_xy_m: np.ndarray, dyaw_rad: float,
+                      ratio: float) -> tuple[np.ndarray, float, bool]:
+    """The part of a rigid correction (t_xy_m about center_xy_m, dyaw_rad) that the window's shape can see, as
+    (t (2,), dyaw, degenerate). A route constrains a window only across itself: a straight window cannot tell a
+    slide along itself, a window on one circular arc cannot tell a turn about the arc's centre (it slides along
+    itself too). The window's lateral information (the rotation scaled by the window's RMS radius, so that all
+    three read in metres) has one eigenvalue per rigid motion; the motions whose eigenvalue is under `ratio`
+    times the largest are taken out of the correction (the same rule as the overlap peak's, in 3 DoF)."""
+    d = np.asarray(traj_xy_m, float) - center_xy_m
+    radius_m = max(float(np.sqrt(np.mean(np.sum(d**2, axis=1)))), 1e-6)
+    scale = np.array([1.0, 1.0, radius_m])
+    info = _lateral_information(traj_xy_m, center_xy_m) / np.outer(scale, scale)
+    ev, vec = np.linalg.eigh(info)
+    seen = vec[:, ev >= ratio * ev[-1]]
+    xi = seen @ (seen.T @ (np.array([t_xy_m[0], t_xy_m[1], dyaw_rad]) * scale)) / scale
+    return xi[:2], float(xi[2]), bool(seen.shape[1] < 3)
 
 
 def fused_with_filter(corr: PathCorrection, pose: Pose2, filter_cov: np.ndarray) -> PathCorrection:
@@ -228,6 +255,9 @@ def align_trajectory(
         return identity
     if score < base_score * (1.0 + cfg.min_gain):
         return identity
+    if cfg.rigid_degeneracy:
+        t, th, weak = observable_motion(traj, center, t, th, cfg.degenerate_ratio)
+        degenerate = degenerate or weak
     return PathCorrection(float(th) * cfg.gain, center, t * cfg.gain, base_score, score, degenerate)
 
 

@@ -12,6 +12,7 @@ from simimap.path_matching import (
     PathMatcher,
     PathMatchingConfig,
     align_trajectory,
+    observable_motion,
     render_polyline,
 )
 from simimap.types import Pose2, wrap_angle
@@ -247,3 +248,31 @@ def test_route_bias_is_how_far_the_route_moves_a_vehicle_that_knows_where_it_is(
     assert len(exact) > 10 and np.abs(exact[:, 1:]).max() < 0.3
     north = moves_m(truth, t, route + [0.0, 2.0], cfg)
     np.testing.assert_allclose(np.median(north[:, 1:], axis=0), [0.0, 2.0], atol=0.3)
+
+
+def test_observable_motion_drops_what_the_window_cannot_see():
+    """A window on one circular arc cannot tell a turn about the arc's centre (a slide along itself): that part of
+    a correction is taken out, a radial shift is kept; a straight keeps its cross-track shift and rotation but not
+    its along-track shift; a right-angle corner sees every rigid motion."""
+    a = np.linspace(0.0, 1.5, 151)
+    arc = np.stack([100.0 * np.cos(a), 100.0 * np.sin(a)], axis=1)  # 150 m of a 100 m radius about the origin
+    c = arc.mean(axis=0)
+    dyaw = np.deg2rad(2.0)
+    slide = dyaw * np.array([-c[1], c[0]])  # the turn about the origin, written about c
+    t, th, weak = observable_motion(arc, c, slide, dyaw, 0.15)
+    assert weak and np.abs(t).max() < 1e-9 and abs(th) < 1e-12
+    radial = c / np.linalg.norm(c)
+    t, th, _ = observable_motion(arc, c, radial, 0.0, 0.15)
+    np.testing.assert_allclose(t, radial, atol=1e-9)
+    assert abs(th) < 1e-12
+
+    straight = np.stack([np.linspace(0.0, 150.0, 151), np.zeros(151)], axis=1)
+    t, th, weak = observable_motion(straight, straight.mean(axis=0), np.array([2.0, 0.5]), 0.01, 0.15)
+    assert weak
+    np.testing.assert_allclose([*t, th], [0.0, 0.5, 0.01], atol=1e-9)
+
+    corner = np.concatenate([np.stack([np.zeros(75), np.arange(75.0)], axis=1),
+                             np.stack([np.arange(1.0, 76.0), np.full(75, 74.0)], axis=1)])
+    t, th, weak = observable_motion(corner, corner.mean(axis=0), np.array([1.0, 0.5]), 0.01, 0.15)
+    assert not weak
+    np.testing.assert_allclose([*t, th], [1.0, 0.5, 0.01], atol=1e-9)
