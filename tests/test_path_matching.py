@@ -276,3 +276,19 @@ def test_observable_motion_drops_what_the_window_cannot_see():
     t, th, weak = observable_motion(corner, corner.mean(axis=0), np.array([1.0, 0.5]), 0.01, 0.15)
     assert not weak
     np.testing.assert_allclose([*t, th], [1.0, 0.5, 0.01], atol=1e-9)
+
+
+def test_rigid_degeneracy_keeps_a_fit_from_sliding_along_an_arc():
+    """A window on a 100 m radius arc, slid along it (a turn about the arc's centre) and shifted 2 m towards the
+    centre: with rigid_degeneracy the fit takes the shift back and leaves the slide, which the arc cannot see
+    (without it the fit picks a point of the ridge, 3-4 m along the arc here)."""
+    a = np.deg2rad(np.arange(0.0, 150.0, 0.25))
+    route = np.stack([100.0 * np.cos(a), 100.0 * np.sin(a)], axis=1)
+    window = route[(a > np.deg2rad(40)) & (a < np.deg2rad(120))]
+    inward = -window.mean(axis=0) / np.linalg.norm(window.mean(axis=0))
+    for slide_deg in (1.5, -1.5):  # 2.6 m along the arc
+        slid = _rigid(window, np.deg2rad(slide_deg), np.zeros(2), np.zeros(2))
+        moved = slid + 2.0 * inward
+        corr = align_trajectory(moved, route, PathMatchingConfig(rigid_degeneracy=True, max_rotation_deg=3.0))
+        assert corr.degenerate
+        np.testing.assert_allclose(corr.apply_xy(moved), slid, atol=0.3)
