@@ -28,8 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def main(argv: list[str] | None = None) -> int:
-    from sim.realism.route import displayed_positions
-    from sim.realism.satellite import map_misregistration
+    from sim.realism.route import shown_on_map
     from sim.world.generate import generate_world
     from testbed.sources import load_scenario
 
@@ -41,12 +40,13 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     sc = load_scenario(args.scene)
     world = generate_world(sc)
-    disp = map_misregistration(world, sc.realism.map_realism)  # the zero field when the map is registered exactly
     methods = sorted(p.parent.name for p in args.result.glob("*/estimate.tum"))
     if not methods:
         sys.exit(f"{args.result}: no <method>/estimate.tum here; give a result folder of simimap run or replay")
     truth = np.loadtxt(args.result / methods[0] / "groundtruth.tum")
-    shown = displayed_positions(truth[:, 1:3], disp)
+    shown = shown_on_map(world, truth[:, 1:3])  # the truth itself when the map is registered exactly
+    if shown is None:
+        sys.exit(f"{args.scene}: the map is the user's own GeoTIFF, whose georegistration error is unknown here")
     rms = float(np.sqrt(np.mean(np.sum((shown - truth[:, 1:3]) ** 2, axis=1))))
     print(f"{args.result}: the map shows the truth {rms:.2f} m RMS away from it ({len(truth)} poses)")
     print("method | RMS error vs truth m | RMS error vs where the map shows the truth m")

@@ -27,15 +27,16 @@ def window_fits(est: np.ndarray, odo: np.ndarray, gt: np.ndarray, t_s: np.ndarra
                 route_xy_m: np.ndarray, cfg) -> list[tuple[float, float, float, float, float]]:
     """[(window start s, window length m, dyaw deg, error after m, yaw error after deg)] at time at_s, for window
     starts every second; est, odo, gt: (N,3) [x, y, yaw] at the times t_s (s from the start)."""
-    from simimap.path_matching import _length_m, fit_window
+    from simimap.path_matching import _length_m, fit_window, odometry_path_at
     from simimap.types import Pose2, wrap_angle
 
     k = int(np.argmin(np.abs(t_s - at_s)))
-    now_e, now_o = Pose2(*est[k]), Pose2(*odo[k])
+    now_e = Pose2(*est[k])
+    odo_poses = [Pose2(*o) for o in odo[: k + 1]]
     rows = []
     for start_s in np.arange(0.0, at_s - 1.0, 1.0):
         k0 = int(np.argmin(np.abs(t_s - start_s)))
-        xy = np.array([[q.x_m, q.y_m] for q in (now_e.compose(now_o.between(Pose2(*o))) for o in odo[k0:k + 1])])
+        xy = odometry_path_at(now_e, odo_poses[k0:])
         fit = fit_window(xy, route_xy_m, cfg)
         if fit is None:
             continue
@@ -60,8 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--translation", type=float, default=25.0, help="translation bound, m")
     args = ap.parse_args(argv)
     try:
-        est, odo, gt = (read_tum(args.run / f).xy_yaw() for f in ("estimate.tum", "odometry.tum", "groundtruth.tum"))
-        t = read_tum(args.run / "estimate.tum").t_s
+        est_tum, odo_tum, gt_tum = (read_tum(args.run / f) for f in ("estimate.tum", "odometry.tum", "groundtruth.tum"))
+        est, odo, gt, t = est_tum.xy_yaw(), odo_tum.xy_yaw(), gt_tum.xy_yaw(), est_tum.t_s
         route = SimulatedSource(load_scenario(args.scene)).world.prior_route_xy_map_m
     except (OSError, ValueError) as err:
         print(f"route_fit_window.py: error: {err}", file=sys.stderr)

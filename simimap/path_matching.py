@@ -202,6 +202,13 @@ def _length_m(xy: np.ndarray) -> float:
     return float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1))) if len(xy) >= 2 else 0.0
 
 
+def odometry_path_at(pose: Pose2, odom_poses: list[Pose2]) -> np.ndarray:
+    """(N,2) map metres: the odometry's path (its poses, oldest first) placed rigidly so that its last pose lies at
+    `pose` (trajectory_source="odometry")."""
+    now = odom_poses[-1]
+    return np.array([[q.x_m, q.y_m] for q in (pose.compose(now.between(o)) for o in odom_poses)])
+
+
 def _trim_window(xy: np.ndarray, window_m: float) -> np.ndarray:
     """The last `window_m` of arc length of a polyline (N,2)."""
     if len(xy) < 2:
@@ -421,8 +428,7 @@ class PathMatcher:
         new = np.asarray(self._t) > self._t_last  # driven since the last fit (the window's part not yet counted)
         self._t_last = float(t_s)
         if use_odom:
-            now = self._odom[-1]
-            xy = np.array([[q.x_m, q.y_m] for q in (pose.compose(now.between(o)) for o in self._odom)])
+            xy = odometry_path_at(pose, self._odom)
         else:
             xy = np.asarray(self._xy)
         cfg = self.cfg

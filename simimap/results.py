@@ -253,9 +253,9 @@ def method_metrics(record: RunRecord, method: str, ctx: RunContext) -> MethodMet
     n = max(record.frames, 1)
     health = {h.value: float(np.mean([e.health is h for e in record.estimates[method]])) for h in Health}
     quality = cov_quality = map_frame_ate_m = None
-    if ctx.truth.reference == "truth" and ctx.truth_on_map_xy_m is not None:
-        map_frame_ate_m = float(np.mean(position_errors(est, ctx.truth_on_map_xy_m)))
     if ctx.truth.reference == "truth":
+        if ctx.truth_on_map_xy_m is not None:
+            map_frame_ate_m = float(np.mean(position_errors(est, ctx.truth_on_map_xy_m)))
         errors = position_errors(est, ctx.truth.xy_yaw)
         quality = HealthQuality(**health_quality(errors, [e.health.value for e in record.estimates[method]]))
         cov = np.array([e.cov_xy_yaw[:2, :2] for e in record.estimates[method]])
